@@ -1,0 +1,4 @@
+"""The bench: JSBSim flight truth, the gyro-free IMU and GPS it produces, and publishers.
+
+Frames, names and units follow the conventions stated in the `nav` package docstring.
+"""

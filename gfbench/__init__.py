@@ -1,0 +1,4 @@
+"""gfbench: the bench's orchestration: command line, bus, recorder, scoring and review.
+
+Frames, names and units follow the conventions stated in the `nav` package docstring.
+"""
