@@ -11,6 +11,13 @@ def skew(v):
                      [-v[1], v[0], 0.0]])
 
 
+def cross(a, b):
+    """Row-wise cross product of (..., 3) arrays; a few times cheaper than np.cross."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
+
+
 def mat_from_quat(q):
     """C_nb from q_nb = (w, x, y, z); works on (4,) or (N, 4) arrays."""
     q = np.asarray(q, dtype=float)
@@ -103,3 +110,16 @@ def rotvec_from_mat(C):
     sin_a = np.sin(a)
     scale = np.where(sin_a > 1e-12, a / (2 * np.where(sin_a > 1e-12, sin_a, 1.0)), 0.5)
     return v * scale[..., None]
+
+
+def quat_from_rotvec(theta):
+    """Quaternions (..., 4) of rotation vectors (..., 3); series near zero."""
+    theta = np.asarray(theta, dtype=float)
+    a2 = np.sum(theta * theta, -1)
+    a = np.sqrt(a2)
+    small = a2 < 1e-8
+    safe = np.where(small, 1.0, a)
+    # series to 4th order below 1e-4 rad: truncation < 1e-18
+    s = np.where(small, 0.5 - a2 / 48.0, np.sin(0.5 * safe) / safe)
+    c = np.where(small, 1.0 - a2 / 8.0, np.cos(0.5 * a))
+    return np.concatenate([c[..., None], theta * s[..., None]], -1)

@@ -1,0 +1,247 @@
+"""The GF-INS: mechanisation + 18-state error-state Kalman filter, closed loop (Fig. 2).
+
+Feed IMU samples (`add_imu`) and GPS fixes (`add_gps`) in time order; every epoch (a block
+of IMU samples, 0.1 s by default) the INS integrates the block, the covariance is
+propagated with F of eq. (26) and G of eq. (27), the measurements due are applied
+(GPS: eq. (29)-(32); alignment: zero velocity and zero rate; fixed-wing: body-lateral
+velocity), and the estimated errors are fed back into the INS and reset to zero.
+Outputs accumulate in `states` and `innovations` (numpy structured records).
+"""
+from collections import deque
+
+import numpy as np
+
+from . import earth, kalman, measurements
+from .errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, noise_psd, system_matrix
+from .mechanisation import NavState, Strapdown
+from .rotation import mat_from_euler, quat_from_mat, skew
+from .stats import chi2_ppf
+
+
+class AlignmentError(RuntimeError):
+    """The declared parked alignment saw the aircraft move."""
+
+
+def nav_dtype(n_sensors):
+    """Nav state record: the solution, its 1-sigma per state, and the filter's flags."""
+    m = n_sensors
+    return np.dtype([
+        ('t_s', 'f8'), ('lat_rad', 'f8'), ('lon_rad', 'f8'), ('h_m', 'f8'), ('v_n', 'f8', (3,)),
+        ('q_nb', 'f8', (4,)), ('omega_ib_b', 'f8', (3,)), ('bias', 'f8', (m,)),
+        ('sigma_r', 'f8', (3,)),       # lat (rad), lon (rad), h (m)
+        ('sigma_v', 'f8', (3,)), ('sigma_eps', 'f8', (3,)), ('sigma_omega', 'f8', (3,)),
+        ('sigma_bias', 'f8', (m,)), ('aligning', '?'),
+    ])
+
+
+INNOVATION_DTYPE = np.dtype([
+    ('t_s', 'f8'),                  # fix time of validity
+    ('nu', 'f8', (6,)),             # z - H x: lat (rad), lon (rad), h (m), vN, vE, vD (m/s)
+    ('S', 'f8', (6, 6)),            # innovation covariance
+    ('nis', 'f8'), ('accepted', '?'),
+])
+
+
+class GfIns:
+    def __init__(self, cfg, array, state0: NavState, P0, imu_rate_hz, align=True):
+        self.cfg = cfg
+        self.array = array
+        self.ins = Strapdown(array, state0)
+        self.n = n_states(array.size)
+        self.P = np.array(P0, dtype=float)
+        self.dt = 1.0 / imu_rate_hz
+        self.block_len = _ratio(cfg.epoch_s, self.dt, "epoch_s", "the IMU interval")
+        self.output_every = _ratio(1.0 / cfg.output_rate_hz, cfg.epoch_s,
+                                   "the output interval", "epoch_s")
+        self.Q = noise_psd(array, cfg.sensor.noise_density ** 2, cfg.bias_walk_psd)
+        self.gate = chi2_ppf(cfg.gps_gate_probability, 6)
+        self.align_until = state0.t_s + cfg.alignment_s if (align and cfg.alignment_s) else None
+        self._buf = []
+        self._gps = deque()
+        self._history = deque(maxlen=64)      # (t, lat, lon, h, v_n) at epoch ends
+        self._epochs = 0
+        self._f_ref = None
+        self._recent_nis = deque(maxlen=cfg.divergence_window_fixes)
+        self._reject_streak = 0
+        self.rejected = 0
+        self.diverged_at = None
+        self.states = []
+        self.innovations = []
+        self._remember()
+        self._output()
+
+    # -- inputs ------------------------------------------------------------------------
+    def add_imu(self, A):
+        self._buf.append(A)
+        if len(self._buf) == self.block_len:
+            block = np.asarray(self._buf, dtype=float)
+            self._buf.clear()
+            self._epoch(block)
+
+    def add_gps(self, fix):
+        self._gps.append(fix)
+
+    @property
+    def aligning(self):
+        return self.align_until is not None and self.ins.t < self.align_until - 1e-9
+
+    # -- one epoch ---------------------------------------------------------------------
+    def _epoch(self, block):
+        cfg, ins = self.cfg, self.ins
+        if self.aligning:
+            self._check_motion(block)
+        f_n = ins.run(block, self.dt)
+        C_nb = ins.C_nb
+        F = system_matrix(self.array, ins.lat, ins.h, ins.v_n, C_nb, f_n, np.array(ins.w))
+        Phi, Qd = kalman.discretise(F, noise_matrix(self.array, C_nb), self.Q, cfg.epoch_s)
+        self.P = kalman.predict(self.P, Phi, Qd)
+        self._epochs += 1
+        x = np.zeros(self.n)
+        while self._gps and self._gps[0]['t_avail_s'] <= ins.t + 1e-9:
+            x = self._gps_update(x, self._gps.popleft())
+        n = self.n
+        if cfg.mode == "fixed-wing" or self.aligning:
+            if self.aligning:
+                pseudo = [measurements.zero_velocity(ins.v_n, cfg.zupt_sigma_mps, n),
+                          measurements.zero_rate(np.array(ins.w), C_nb, ins.lat,
+                                                 cfg.zero_rate_sigma_radps, n)]
+            else:
+                pseudo = [measurements.lateral_velocity(ins.v_n, C_nb,
+                                                        cfg.lateral_velocity_sigma_mps, n)]
+            for z, H, R in pseudo:
+                u = kalman.update(x, self.P, z, H, R)
+                x, self.P = x + u.dx, u.P
+        self._feedback(x)
+        self._remember()
+        if not np.all(np.isfinite(self.P)) or not np.isfinite(ins.lat):
+            self._diverge("non-finite state or covariance")
+        if self._epochs % self.output_every == 0:
+            self._output()
+
+    def _gps_update(self, x, fix):
+        past = self._state_at(fix['t_s'])
+        z, H, R = measurements.gps(past, fix, self.n)
+        nu, S, nis = kalman.innovation(x, self.P, z, H, R)
+        accepted = nis <= self.gate
+        if accepted:
+            u = kalman.update(x, self.P, z, H, R)
+            x, self.P = x + u.dx, u.P
+            self._reject_streak = 0
+        else:
+            self.rejected += 1
+            self._reject_streak += 1
+        rec = np.zeros((), INNOVATION_DTYPE)
+        rec['t_s'], rec['nu'], rec['S'], rec['nis'], rec['accepted'] = fix['t_s'], nu, S, nis, accepted
+        self.innovations.append(rec)
+        self._recent_nis.append(nis)
+        cfg = self.cfg
+        if self._reject_streak >= cfg.divergence_rejections:
+            self._diverge(f"{self._reject_streak} GPS fixes in a row rejected by the gate")
+        elif (len(self._recent_nis) == cfg.divergence_window_fixes
+              and np.mean(self._recent_nis) > cfg.divergence_nis_factor * 6):
+            self._diverge(f"mean NIS {np.mean(self._recent_nis):.1f} over the last "
+                          f"{cfg.divergence_window_fixes} fixes exceeds "
+                          f"{cfg.divergence_nis_factor:g} x 6")
+        return x
+
+    def _diverge(self, reason):
+        if self.diverged_at is None:
+            self.diverged_at = (self.ins.t, reason)
+
+    def _state_at(self, t):
+        """INS (lat, lon, h, v_n) at an epoch time, for delayed GPS fixes."""
+        for rec in reversed(self._history):
+            if abs(rec[0] - t) < 0.5 * self.dt:
+                return rec[1:]
+        raise ValueError(f"GPS fix at t = {t:.3f} s is not at an epoch of the last "
+                         f"{len(self._history)} epochs (latency too large or not on the epoch grid)")
+
+    def _remember(self):
+        ins = self.ins
+        self._history.append((ins.t, ins.lat, ins.lon, ins.h, ins.v_n))
+
+    def _feedback(self, x):
+        """Closed loop (Fig. 2): remove the estimated errors from the INS; x resets to 0."""
+        ins = self.ins
+        ins.lat -= x[0]
+        ins.lon -= x[1]
+        ins.h -= x[2]
+        ins.vn, ins.ve, ins.vd = ins.v_n - x[DV]
+        # C_nb_hat = (I - [eps x]) C_nb  =>  C_nb = (I + [eps x]) C_nb_hat, re-orthonormalised
+        ins.q = list(quat_from_mat(_orthonormal((np.eye(3) + skew(x[EPS])) @ ins.C_nb)))
+        ins.w = list(np.array(ins.w) - x[DW])
+        ins.b = list(np.array(ins.b) - x[DB])
+
+    def _check_motion(self, block):
+        f_b = block.mean(0) @ self.array.P_f.T
+        if self._f_ref is None:
+            self._f_ref = f_b
+        elif np.max(np.abs(f_b - self._f_ref)) > self.cfg.motion_threshold_mps2:
+            raise AlignmentError(
+                f"alignment aborted at t = {self.ins.t:.2f} s: the accelerometers show motion "
+                f"(specific force changed by {np.max(np.abs(f_b - self._f_ref)) * 1e3 / 9.80665:.1f} mg, "
+                f"limit {self.cfg.motion_threshold_mps2 * 1e3 / 9.80665:.1f} mg); "
+                "the aircraft must stay parked for the declared alignment_s")
+
+    # -- outputs -----------------------------------------------------------------------
+    def _output(self):
+        ins = self.ins
+        rec = np.zeros((), nav_dtype(self.array.size))
+        sig = np.sqrt(np.diag(self.P))
+        rec['t_s'], rec['lat_rad'], rec['lon_rad'], rec['h_m'] = ins.t, ins.lat, ins.lon, ins.h
+        rec['v_n'], rec['q_nb'], rec['omega_ib_b'], rec['bias'] = ins.v_n, ins.q, ins.w, ins.b
+        rec['sigma_r'], rec['sigma_v'], rec['sigma_eps'] = sig[DR], sig[DV], sig[EPS]
+        rec['sigma_omega'], rec['sigma_bias'] = sig[DW], sig[DB]
+        rec['aligning'] = self.aligning
+        self.states.append(rec)
+
+    def summary(self):
+        nis = np.array([r['nis'] for r in self.innovations])
+        return {"fixes": len(nis), "rejected": self.rejected,
+                "nis_mean": float(nis.mean()) if len(nis) else float("nan"),
+                "diverged": self.diverged_at is not None,
+                "diverged_at_s": self.diverged_at[0] if self.diverged_at else None,
+                "divergence_reason": self.diverged_at[1] if self.diverged_at else None}
+
+
+def _ratio(a, b, name_a, name_b):
+    r = a / b
+    if r < 1 - 1e-9 or abs(r - round(r)) > 1e-6:
+        raise ValueError(f"{name_a} ({a:g} s) must be a whole multiple of {name_b} ({b:g} s)")
+    return int(round(r))
+
+
+def _orthonormal(C):
+    u, _, vt = np.linalg.svd(C)
+    return u @ vt
+
+
+def ground_start(cfg, array, t0, first_fix, block, heading_rad, imu_rate_hz):
+    """The ground-start initial conditions: (NavState, P0).
+
+    Position from the first GPS fix, velocity zero (parked), roll and pitch by levelling
+    the mean specific force of the first block, heading as configured (the runway
+    heading a pilot enters), rate = Earth rate, biases zero with the datasheet sigma.
+    """
+    f_b = np.asarray(block, float).mean(0) @ array.P_f.T
+    roll = np.arctan2(-f_b[1], -f_b[2])
+    pitch = np.arctan2(f_b[0], np.hypot(f_b[1], f_b[2]))
+    C_nb = mat_from_euler(roll, pitch, heading_rad)
+    lat = float(first_fix['lat_rad'])
+    state = NavState(t0, lat, float(first_fix['lon_rad']), float(first_fix['h_m']), np.zeros(3),
+                     quat_from_mat(C_nb), C_nb.T @ earth.omega_ie_n(lat), np.zeros(array.size))
+    sig_r = [first_fix['sigma_lat_rad'], first_fix['sigma_lon_rad'], first_fix['sigma_h_m']]
+    return state, initial_covariance(cfg, array, sig_r, cfg.sigma_velocity_mps,
+                                     cfg.initial_bias_sigma)
+
+
+def initial_covariance(cfg, array, sigma_r, sigma_v, sigma_bias):
+    """Diagonal P0 from 1-sigma values; attitude: tilt and heading sigmas in n."""
+    sig = np.zeros(n_states(array.size))
+    sig[DR] = sigma_r
+    sig[DV] = sigma_v
+    sig[EPS] = [cfg.sigma_tilt_rad, cfg.sigma_tilt_rad, cfg.sigma_heading_rad]
+    sig[DW] = cfg.sigma_rate_radps
+    sig[DB] = sigma_bias
+    return np.diag(sig**2)
+

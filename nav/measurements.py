@@ -1,0 +1,60 @@
+"""Measurement models. Each returns (z, H, R) for the error state of nav.errormodel.
+
+z is always (INS-computed quantity) - (measured quantity), so that z = H x + v with x the
+estimated-minus-true error state (eq. (29)).
+"""
+import numpy as np
+
+from . import earth
+from .errormodel import DR, DV, DW, EPS, n_states
+from .rotation import skew
+
+
+def gps(state, fix, n):
+    """eq. (29)-(32): GPS position (lat, lon, h) and NED velocity, 6 rows."""
+    lat, lon, h, v_n = state          # the INS solution at the fix's time of validity
+    # eq. (30)
+    z = np.array([lat - fix['lat_rad'], earth.wrap_lon(lon - fix['lon_rad']), h - fix['h_m'],
+                  *(v_n - fix['v_n'])])
+    # eq. (31)
+    H = np.zeros((6, n))
+    H[0:3, DR] = np.eye(3)
+    H[3:6, DV] = np.eye(3)
+    # eq. (32)
+    R = np.diag([fix['sigma_lat_rad'] ** 2, fix['sigma_lon_rad'] ** 2, fix['sigma_h_m'] ** 2,
+                 *[fix['sigma_v_mps'] ** 2] * 3])
+    return z, H, R
+
+
+def lateral_velocity(v_n, C_nb, sigma, n):
+    """Fixed-wing aiding: the body-y velocity is ~0 (no sideslip), 1 row.
+
+    v_b_hat = C_bn_hat v_hat = C_bn (I + E)(v + dv) = v_b + C_bn dv - C_bn [v x] eps.
+    """
+    C_bn = C_nb.T
+    z = np.array([C_bn[1] @ v_n])
+    H = np.zeros((1, n))
+    H[0, DV] = C_bn[1]
+    H[0, EPS] = -(C_bn @ skew(v_n))[1]
+    return z, H, np.array([[sigma**2]])
+
+
+def zero_velocity(v_n, sigma, n):
+    """Alignment: parked, v_n = 0, 3 rows."""
+    H = np.zeros((3, n))
+    H[:, DV] = np.eye(3)
+    return np.asarray(v_n, float).copy(), H, np.eye(3) * sigma**2
+
+
+def zero_rate(omega_ib_b, C_nb, lat, sigma, n):
+    """Alignment: parked, the body turns with the Earth: omega_ib_b = C_bn omega_ie_n, 3 rows.
+
+    C_bn_hat = C_bn (I + [eps x]), so omega_hat - C_bn_hat w_ie = domega + C_bn [w_ie x] eps.
+    """
+    C_bn = C_nb.T
+    w_ie = earth.omega_ie_n(lat)
+    z = omega_ib_b - C_bn @ w_ie
+    H = np.zeros((3, n))
+    H[:, DW] = np.eye(3)
+    H[:, EPS] = C_bn @ skew(w_ie)
+    return z, H, np.eye(3) * sigma**2
