@@ -10,7 +10,8 @@ Integration scheme (consistent with interval-average outputs):
   omega_1    = omega_0 + omega_dot dt                     exact for an interval average
   theta      = (omega_0 + omega_1)/2 dt + (omega_0 x omega_1) dt^2 / 12   (coning term)
   f_b        = P_f (A - b) + K_f m(omega_mid)             eq. (2)
-  dv_n       = C_nb_0 (f_b + theta x f_b / 2) dt + (g_n - (2 omega_ie + omega_en) x v_n) dt
+  dv_n       = (I - [omega_in dt x]/2) C_nb_0 (f_b + theta x f_b / 2) dt
+               + (g_n - (2 omega_ie + omega_en) x v_n) dt
   q_nb_1     = q(-omega_in_n dt) * q_nb_0 * q(theta)      eq. (7)
   position   trapezoidal in (lat, lon, h)                 eq. (5)
 The per-sample recursion uses plain floats: numpy's per-call cost on 3-vectors is ~50x
@@ -129,6 +130,9 @@ class Strapdown:
             dvn = (1 - 2 * (qy * qy + qz * qz)) * gx + 2 * (qx * qy - qw * qz) * gy + 2 * (qx * qz + qw * qy) * gz
             dve = 2 * (qx * qy + qw * qz) * gx + (1 - 2 * (qx * qx + qz * qz)) * gy + 2 * (qy * qz - qw * qx) * gz
             dvd = 2 * (qx * qz - qw * qy) * gx + 2 * (qy * qz + qw * qx) * gy + (1 - 2 * (qx * qx + qy * qy)) * gz
+            # the n frame turns by omega_in dt meanwhile: take the increment at mid-interval
+            an, ae, ad = 0.5 * (wie_n + wen_n) * dt, 0.5 * wen_e * dt, 0.5 * (wie_d + wen_d) * dt
+            dvn, dve, dvd = dvn - (ae * dvd - ad * dve), dve - (ad * dvn - an * dvd), dvd - (an * dve - ae * dvn)
             sfn += dvn
             sfe += dve
             sfd += dvd
@@ -148,11 +152,10 @@ class Strapdown:
                               qw * px + qx * pw + qy * pz - qz * py,
                               qw * py - qx * pz + qy * pw + qz * px,
                               qw * pz + qx * py - qy * px + qz * pw)
-            ax, ay, az = -0.5 * (wie_n + wen_n) * dt, -0.5 * wen_e * dt, -0.5 * (wie_d + wen_d) * dt
-            qw, qx, qy, qz = (qw - ax * qx - ay * qy - az * qz,
-                              qx + ax * qw + ay * qz - az * qy,
-                              qy - ax * qz + ay * qw + az * qx,
-                              qz + ax * qy - ay * qx + az * qw)
+            qw, qx, qy, qz = (qw + an * qx + ae * qy + ad * qz,
+                              qx - an * qw - ae * qz + ad * qy,
+                              qy + an * qz - ae * qw - ad * qx,
+                              qz - an * qy + ae * qx - ad * qw)
             k = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
             qw, qx, qy, qz = qw * k, qx * k, qy * k, qz * k
         self.lat, self.lon, self.h = lat, lon, h
