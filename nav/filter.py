@@ -58,7 +58,8 @@ class GfIns:
         self.align_until = state0.t_s + cfg.alignment_s if (align and cfg.alignment_s) else None
         self._buf = []
         self._gps = deque()
-        self._history = deque(maxlen=64)      # (t, lat, lon, h, v_n) at epoch ends
+        self._history = deque(maxlen=64)      # (t, [lat, lon, h, v_n], corrections so far)
+        self._corrections = np.zeros(6)       # sum of the position/velocity feedbacks
         self._epochs = 0
         self._f_ref = None
         self._recent_nis = deque(maxlen=cfg.divergence_window_fixes)
@@ -96,6 +97,7 @@ class GfIns:
         Phi, Qd = kalman.discretise(F, noise_matrix(self.array, C_nb), self.Q, cfg.epoch_s)
         self.P = kalman.predict(self.P, Phi, Qd)
         self._epochs += 1
+        self._remember()
         x = np.zeros(self.n)
         while self._gps and self._gps[0]['t_avail_s'] <= ins.t + 1e-9:
             x = self._gps_update(x, self._gps.popleft())
@@ -112,7 +114,6 @@ class GfIns:
                 u = kalman.update(x, self.P, z, H, R)
                 x, self.P = x + u.dx, u.P
         self._feedback(x)
-        self._remember()
         if not np.all(np.isfinite(self.P)) or not np.isfinite(ins.lat):
             self._diverge("non-finite state or covariance")
         if self._epochs % self.output_every == 0:
@@ -149,20 +150,24 @@ class GfIns:
             self.diverged_at = (self.ins.t, reason)
 
     def _state_at(self, t):
-        """INS (lat, lon, h, v_n) at an epoch time, for delayed GPS fixes."""
-        for rec in reversed(self._history):
-            if abs(rec[0] - t) < 0.5 * self.dt:
-                return rec[1:]
+        """INS (lat, lon, h, v_n) at a past epoch, with the feedbacks applied since then,
+        for fixes that arrive with latency."""
+        for t_k, r_v, corr in reversed(self._history):
+            if abs(t_k - t) < 0.5 * self.dt:
+                r_v = r_v - (self._corrections - corr)
+                return r_v[0], r_v[1], r_v[2], r_v[3:]
         raise ValueError(f"GPS fix at t = {t:.3f} s is not at an epoch of the last "
                          f"{len(self._history)} epochs (latency too large or not on the epoch grid)")
 
     def _remember(self):
         ins = self.ins
-        self._history.append((ins.t, ins.lat, ins.lon, ins.h, ins.v_n))
+        self._history.append((ins.t, np.array([ins.lat, ins.lon, ins.h, ins.vn, ins.ve, ins.vd]),
+                              self._corrections.copy()))
 
     def _feedback(self, x):
         """Closed loop (Fig. 2): remove the estimated errors from the INS; x resets to 0."""
         ins = self.ins
+        self._corrections += x[:6]
         ins.lat -= x[0]
         ins.lon -= x[1]
         ins.h -= x[2]
