@@ -14,7 +14,7 @@ import numpy as np
 from . import earth, kalman, measurements
 from .errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, noise_psd, system_matrix
 from .mechanisation import NavState, Strapdown
-from .rotation import mat_from_euler, quat_from_mat, skew
+from .rotation import mat_from_euler, quat_from_mat
 from .stats import chi2_ppf
 
 
@@ -67,6 +67,7 @@ class GfIns:
         self.rejected = 0
         self.diverged_at = None
         self.states = []
+        self._nav_dtype = nav_dtype(array.size)
         self.innovations = []
         self._remember()
         self._output()
@@ -93,7 +94,7 @@ class GfIns:
             self._check_motion(block)
         f_n = ins.run(block, self.dt)
         C_nb = ins.C_nb
-        F = system_matrix(self.array, ins.lat, ins.h, ins.v_n, C_nb, f_n, np.array(ins.w))
+        F = system_matrix(self.array, ins.lat, ins.h, ins.v_n, C_nb, f_n, ins.omega_ib_b)
         Phi, Qd = kalman.discretise(F, noise_matrix(self.array, C_nb), self.Q, cfg.epoch_s)
         self.P = kalman.predict(self.P, Phi, Qd)
         self._epochs += 1
@@ -105,7 +106,7 @@ class GfIns:
         if cfg.mode == "fixed-wing" or self.aligning:
             if self.aligning:
                 pseudo = [measurements.zero_velocity(ins.v_n, cfg.zupt_sigma_mps, n),
-                          measurements.zero_rate(np.array(ins.w), C_nb, ins.lat,
+                          measurements.zero_rate(ins.omega_ib_b, C_nb, ins.lat,
                                                  cfg.zero_rate_sigma_radps, n)]
             else:
                 pseudo = [measurements.lateral_velocity(ins.v_n, C_nb,
@@ -161,21 +162,13 @@ class GfIns:
 
     def _remember(self):
         ins = self.ins
-        self._history.append((ins.t, np.array([ins.lat, ins.lon, ins.h, ins.vn, ins.ve, ins.vd]),
+        self._history.append((ins.t, ins.x[:6].copy(),
                               self._corrections.copy()))
 
     def _feedback(self, x):
         """Closed loop (Fig. 2): remove the estimated errors from the INS; x resets to 0."""
-        ins = self.ins
         self._corrections += x[:6]
-        ins.lat -= x[0]
-        ins.lon -= x[1]
-        ins.h -= x[2]
-        ins.vn, ins.ve, ins.vd = ins.v_n - x[DV]
-        # C_nb_hat = (I - [eps x]) C_nb  =>  C_nb = (I + [eps x]) C_nb_hat, re-orthonormalised
-        ins.q = list(quat_from_mat(_orthonormal((np.eye(3) + skew(x[EPS])) @ ins.C_nb)))
-        ins.w = list(np.array(ins.w) - x[DW])
-        ins.b = list(np.array(ins.b) - x[DB])
+        self.ins.correct(x[DR], x[DV], x[EPS], x[DW], x[DB])
 
     def _check_motion(self, block):
         f_b = block.mean(0) @ self.array.P_f.T
@@ -191,10 +184,10 @@ class GfIns:
     # -- outputs -----------------------------------------------------------------------
     def _output(self):
         ins = self.ins
-        rec = np.zeros((), nav_dtype(self.array.size))
+        rec = np.zeros((), self._nav_dtype)
         sig = np.sqrt(np.diag(self.P))
         rec['t_s'], rec['lat_rad'], rec['lon_rad'], rec['h_m'] = ins.t, ins.lat, ins.lon, ins.h
-        rec['v_n'], rec['q_nb'], rec['omega_ib_b'], rec['bias'] = ins.v_n, ins.q, ins.w, ins.b
+        rec['v_n'], rec['q_nb'], rec['omega_ib_b'], rec['bias'] = ins.v_n, ins.q_nb, ins.omega_ib_b, ins.b
         rec['sigma_r'], rec['sigma_v'], rec['sigma_eps'] = sig[DR], sig[DV], sig[EPS]
         rec['sigma_omega'], rec['sigma_bias'] = sig[DW], sig[DB]
         rec['aligning'] = self.aligning
@@ -214,11 +207,6 @@ def _ratio(a, b, name_a, name_b):
     if r < 1 - 1e-9 or abs(r - round(r)) > 1e-6:
         raise ValueError(f"{name_a} ({a:g} s) must be a whole multiple of {name_b} ({b:g} s)")
     return int(round(r))
-
-
-def _orthonormal(C):
-    u, _, vt = np.linalg.svd(C)
-    return u @ vt
 
 
 def ground_start(cfg, array, t0, first_fix, block, heading_rad, imu_rate_hz):

@@ -77,14 +77,15 @@ def innovation(x, P, z, H, R):
     """(nu, S, nis) of a measurement before deciding whether to use it (gating)."""
     nu = z - H @ x
     S = H @ P @ H.T + R
-    nis = float(nu @ np.linalg.solve(S, nu))
+    nis = float(nu @ np.linalg.solve(S, nu)) if len(nu) > 1 else float(nu[0] ** 2 / S[0, 0])
     return nu, S, nis
 
 
 def update(x, P, z, H, R):
     """Joseph-form update: P = (I - K H) P (I - K H)^T + K R K^T."""
     nu, S, nis = innovation(x, P, z, H, R)
-    K = np.linalg.solve(S, H @ P).T         # K = P H^T S^-1 (S, P symmetric)
+    PHt = P @ H.T
+    K = np.linalg.solve(S, PHt.T).T if len(nu) > 1 else PHt / S[0, 0]   # K = P H^T S^-1
     I_KH = np.eye(len(P)) - K @ H
     P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
     return Update(K @ nu, 0.5 * (P_new + P_new.T), nu, S, nis)

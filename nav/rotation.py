@@ -21,6 +21,12 @@ def cross(a, b):
 def mat_from_quat(q):
     """C_nb from q_nb = (w, x, y, z); works on (4,) or (N, 4) arrays."""
     q = np.asarray(q, dtype=float)
+    if q.ndim == 1:
+        # the filter's per-epoch case: plain floats beat the stacked form 10x
+        w, x, y, z = q.tolist()
+        return np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                         [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                         [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
     w, x, y, z = np.moveaxis(q, -1, 0)
     C = np.stack([
         np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
@@ -110,6 +116,14 @@ def rotvec_from_mat(C):
     sin_a = np.sin(a)
     scale = np.where(sin_a > 1e-12, a / (2 * np.where(sin_a > 1e-12, sin_a, 1.0)), 0.5)
     return v * scale[..., None]
+
+
+def quat_mul(p, q):
+    """Hamilton product p * q of (4,) quaternions."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return np.array([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw])
 
 
 def quat_from_rotvec(theta):

@@ -46,7 +46,7 @@ def test_parked_and_constant_rate(spin, pos_m, vel_mps, att_rad):
     for k in range(0, len(A), 10):
         ins.run(A[k:k + 10], 1 / RATE)
     err = earth.position_error_ned(ins.lat, ins.lon, ins.h, 0.7, 0.3, 250.0)
-    roll, pitch, heading = euler_from_quat(np.array(ins.q))
+    roll, pitch, heading = euler_from_quat(ins.q_nb)
     assert np.abs(err).max() < pos_m
     assert np.abs(ins.v_n).max() < vel_mps
     assert abs(roll) < att_rad and abs(pitch) < att_rad
