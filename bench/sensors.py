@@ -7,7 +7,9 @@ the interval's mid-rate, as the mechanisation does). Errors follow eq. (36):
     A_hat_j = A_j + dsr_j A_j + dbr_j + war_j
 with a turn-on bias, an optional Gauss-Markov bias instability added to it, and white noise
 of density N, whose interval average has sigma N / sqrt(dt).
-GPS: fixes of position and NED velocity with white errors of the receiver's sigmas.
+GPS: fixes of position and NED velocity with white errors of the receiver's sigmas,
+reported at the resolution of its MAVLink interface (HIL_GPS: 1e-7 deg, 1 mm, 1 cm/s), so
+that a fix means the same offline and after crossing the bus.
 All draws come from the injected numpy Generator, in a fixed order, so (profile, seed)
 reproduces a run.
 """
@@ -98,10 +100,10 @@ def gps_fixes(truth, gps_spec, receiver: GpsReceiver, rng, imu_rate_hz):
     out['t_s'] = rec['t_s']
     out['t_avail_s'] = rec['t_s'] + gps_spec.latency_s
     noise = rng.normal(0.0, 1.0, (len(rec), 6))
-    out['lat_rad'] = rec['lat_rad'] + receiver.sigma_lat_rad * noise[:, 0]
-    out['lon_rad'] = rec['lon_rad'] + receiver.sigma_lon_rad * noise[:, 1]
-    out['h_m'] = rec['h_m'] + receiver.sigma_h_m * noise[:, 2]
-    out['v_n'] = rec['v_n'] + receiver.sigma_v_mps * noise[:, 3:]
+    out['lat_rad'] = _deg_e7(rec['lat_rad'] + receiver.sigma_lat_rad * noise[:, 0])
+    out['lon_rad'] = _deg_e7(rec['lon_rad'] + receiver.sigma_lon_rad * noise[:, 1])
+    out['h_m'] = np.round((rec['h_m'] + receiver.sigma_h_m * noise[:, 2]) * 1e3) / 1e3
+    out['v_n'] = np.round((rec['v_n'] + receiver.sigma_v_mps * noise[:, 3:]) * 1e2) / 1e2
     out['sigma_lat_rad'] = receiver.sigma_lat_rad
     out['sigma_lon_rad'] = receiver.sigma_lon_rad
     out['sigma_h_m'] = receiver.sigma_h_m
@@ -110,3 +112,8 @@ def gps_fixes(truth, gps_spec, receiver: GpsReceiver, rng, imu_rate_hz):
     for start, end in gps_spec.outages_s:
         keep &= ~((out['t_s'] >= start) & (out['t_s'] < end))
     return out[keep]
+
+
+def _deg_e7(rad):
+    """Round an angle to the 1e-7 degree of the MAVLink integer encoding (rad in, rad out)."""
+    return np.radians(np.round(np.degrees(rad) * 1e7) / 1e7)
