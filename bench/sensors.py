@@ -6,7 +6,8 @@ A_j = n_j . (f + omega_dot x r_j + omega x (omega x r_j)) over the sample interv
 the interval's mid-rate, as the mechanisation does). Errors follow eq. (36):
     A_hat_j = A_j + dsr_j A_j + dbr_j + war_j
 with a turn-on bias, an optional Gauss-Markov bias instability added to it, and white noise
-of density N, whose interval average has sigma N / sqrt(dt).
+of one-sided density N (the datasheet's: rms N sqrt(B) in a bandwidth B), whose average
+over an interval dt has sigma N / sqrt(2 dt).
 GPS: fixes of position and NED velocity with white errors of the receiver's sigmas,
 reported at the resolution of its MAVLink interface (HIL_GPS: 1e-7 deg, 1 mm, 1 cm/s), so
 that a fix means the same offline and after crossing the bus.
@@ -69,7 +70,7 @@ def imu_outputs(array, truth, imu_rate_hz, spec, rng):
     errors = draw_imu_errors(spec, m, rng)
     A_hat = A * (1.0 + errors.scale_factor) + errors.bias
     if spec.noise_density:
-        A_hat += rng.normal(0.0, spec.noise_density * np.sqrt(imu_rate_hz), (n, m))
+        A_hat += rng.normal(0.0, spec.noise_density * np.sqrt(imu_rate_hz / 2), (n, m))
     if spec.bias_instability_mps2:
         A_hat += gauss_markov(n, m, spec.bias_instability_mps2, spec.bias_correlation_s,
                               1.0 / imu_rate_hz, rng)

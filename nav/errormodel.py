@@ -94,6 +94,6 @@ def noise_matrix(array, C_nb):
 
 
 def noise_psd(array, accel_noise_psd, bias_walk_psd):
-    """Q, the spectral density of w: (m/s^2)^2/Hz for wa, (m/s^2)^2/s for wb."""
+    """Q, the (two-sided) spectral density of w: (m/s^2)^2/Hz for wa, (m/s^2)^2/s for wb."""
     m = array.size
     return np.diag(np.r_[np.full(m, accel_noise_psd), np.full(m, bias_walk_psd)])

@@ -53,7 +53,8 @@ class GfIns:
         self.block_len = _ratio(cfg.epoch_s, self.dt, "epoch_s", "the IMU interval")
         self.output_every = _ratio(1.0 / cfg.output_rate_hz, cfg.epoch_s,
                                    "the output interval", "epoch_s")
-        self.Q = noise_psd(array, cfg.sensor.noise_density ** 2, cfg.bias_walk_psd)
+        # the datasheet density is one-sided; the continuous-time model takes the two-sided PSD
+        self.Q = noise_psd(array, cfg.sensor.noise_density ** 2 / 2, cfg.bias_walk_psd)
         self.gate = chi2_ppf(cfg.gps_gate_probability, 6)
         self.align_until = state0.t_s + cfg.alignment_s if (align and cfg.alignment_s) else None
         self._buf = []

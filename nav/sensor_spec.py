@@ -16,7 +16,7 @@ class SensorSpec:
     description: str
     bias_mps2: float                    # turn-on bias dbr_j
     scale_factor: float                 # dsr_j (dimensionless)
-    noise_density: float                # war_j white-noise density, (m/s^2)/sqrt(Hz)
+    noise_density: float                # war_j white noise, one-sided density (m/s^2)/sqrt(Hz)
     bias_instability_mps2: float        # first-order Gauss-Markov bias, steady-state sigma
     bias_correlation_s: float
 
