@@ -72,12 +72,12 @@ class AccelArray:
         """(6, m) least-squares inverse of the design matrix."""
         return np.linalg.pinv(self.design)
 
-    @property
+    @cached_property
     def P_f(self):
         """(3, m): f_b = P_f @ A + K_f @ m(omega) (eq. (2) for the cube: J2 / (2 sqrt 2))."""
         return self.pinv[:3]
 
-    @property
+    @cached_property
     def P_w(self):
         """(3, m): omega_dot = P_w @ A + K_w @ m(omega) (eq. (1): J1 / (2 sqrt 2 L))."""
         return self.pinv[3:]
@@ -111,8 +111,8 @@ class AccelArray:
 def _dquad(K, w):
     """Jacobian of K @ m(w) with respect to w."""
     wx, wy, wz = w
-    dm = np.array([[2 * wx, 0, 0], [0, 2 * wy, 0], [0, 0, 2 * wz],
-                   [0, wz, wy], [wz, 0, wx], [wy, wx, 0]])
+    dm = np.array([[2 * wx, 0.0, 0.0], [0.0, 2 * wy, 0.0], [0.0, 0.0, 2 * wz],
+                   [0.0, wz, wy], [wz, 0.0, wx], [wy, wx, 0.0]])
     return K @ dm
 
 

@@ -24,47 +24,43 @@ def n_states(n_sensors):
     return 12 + n_sensors
 
 
-def _rate_jacobians(lat, h, v_n):
-    """omega_ie_n, omega_en_n and their partials w.r.t. (lat, lon, h) and v_n."""
+def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
+    """F of eq. (26) for the current navigation state.
+
+    Built from scalars and 3x3 literals: it runs every filter epoch and numpy's per-call
+    overhead, not arithmetic, is its cost.
+    """
+    n = n_states(array.size)
+    F = np.zeros((n, n))
     R_N, R_M = earth.radii(lat)
     rn, rm = R_N + h, R_M + h
     s, c = math.sin(lat), math.cos(lat)
     t = s / c
-    vn, ve, _ = v_n
-    w_ie = np.array([earth.OMEGA_E * c, 0.0, -earth.OMEGA_E * s])
-    w_en = np.array([ve / rn, -vn / rm, -ve * t / rn])
-    # partials of omega_ie with respect to (lat, lon, h)
-    dwie_dr = np.zeros((3, 3))
-    dwie_dr[:, 0] = [-earth.OMEGA_E * s, 0.0, -earth.OMEGA_E * c]
-    # partials of omega_en: the radii's own latitude dependence is kept (small, exact)
+    vn, ve, vd = v_n
+    we = earth.OMEGA_E
+    # the radii's own latitude derivatives (small; kept so F is the exact Jacobian)
     dRN = R_N * earth.E2 * s * c / (1 - earth.E2 * s * s)
     dRM = 3 * R_M * earth.E2 * s * c / (1 - earth.E2 * s * s)
-    dwen_dr = np.array([
-        [-ve * dRN / rn**2, 0.0, -ve / rn**2],
-        [vn * dRM / rm**2, 0.0, vn / rm**2],
-        [-ve / (c * c * rn) + ve * t * dRN / rn**2, 0.0, ve * t / rn**2],
-    ])
-    dwen_dv = np.array([[0.0, 1 / rn, 0.0], [-1 / rm, 0.0, 0.0], [0.0, -t / rn, 0.0]])
-    return w_ie, w_en, dwie_dr, dwen_dr, dwen_dv, (rn, rm, dRN, dRM)
-
-
-def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
-    """F of eq. (26) for the current navigation state."""
-    n = n_states(array.size)
-    F = np.zeros((n, n))
-    w_ie, w_en, dwie_dr, dwen_dr, dwen_dv, (rn, rm, dRN, dRM) = _rate_jacobians(lat, h, v_n)
-    vn, ve, vd = v_n
-    c = math.cos(lat)
-    # eq. (9)-(11): F_rr, F_rv (position rates lat' = vN/(R_M+h), lon' = vE/((R_N+h)cos lat), h' = -vD)
-    F[DR, DR] = [[-vn * dRM / rm**2, 0.0, -vn / rm**2],
-                 [ve * math.tan(lat) / (rn * c) - ve * dRN / (rn**2 * c), 0.0, -ve / (rn**2 * c)],
-                 [0.0, 0.0, 0.0]]
-    F[DR, DV] = np.diag([1 / rm, 1 / (rn * c), -1.0])
+    # omega_ie, omega_en (eq. (6)) and their partials w.r.t. (lat, lon, h) and v_n
+    w_ie = (we * c, 0.0, -we * s)
+    w_en = (ve / rn, -vn / rm, -ve * t / rn)
+    dwie_dr = np.array([[-we * s, 0, 0], [0, 0, 0], [-we * c, 0, 0]])
+    dwen_dr = np.array([[-ve * dRN / rn**2, 0, -ve / rn**2],
+                        [vn * dRM / rm**2, 0, vn / rm**2],
+                        [-ve / (c * c * rn) + ve * t * dRN / rn**2, 0, ve * t / rn**2]])
+    dwen_dv = np.array([[0, 1 / rn, 0], [-1 / rm, 0, 0], [0, -t / rn, 0]])
+    V = skew(v_n)
+    # eq. (9)-(11): F_rr, F_rv (lat' = vN/(R_M+h), lon' = vE/((R_N+h) cos lat), h' = -vD)
+    F[DR, DR] = [[-vn * dRM / rm**2, 0, -vn / rm**2],
+                 [ve * t / (rn * c) - ve * dRN / (rn**2 * c), 0, -ve / (rn**2 * c)],
+                 [0, 0, 0]]
+    F[0, 3], F[1, 4], F[2, 5] = 1 / rm, 1 / (rn * c), -1.0
     # eq. (14)-(16): F_vr, F_vv from v' = C f - (2 w_ie + w_en) x v + g
+    F[DV, DR] = V @ (2 * dwie_dr + dwen_dr)
     dg_dlat, dg_dh = earth.dgravity_down(lat, h)
-    F[DV, DR] = skew(v_n) @ (2 * dwie_dr + dwen_dr)
-    F[DV, DR][2] += [dg_dlat, 0.0, dg_dh]
-    F[DV, DV] = -skew(2 * w_ie + w_en) + skew(v_n) @ dwen_dv
+    F[5, 0] += dg_dlat
+    F[5, 2] += dg_dh
+    F[DV, DV] = V @ dwen_dv - skew((2 * w_ie[0] + w_en[0], w_en[1], 2 * w_ie[2] + w_en[2]))
     # eq. (14), (17): f^n x E^n
     F[DV, EPS] = skew(f_n)
     # eq. (22), (24): C L Omega, generalised to any array as C d(K_f m(w))/dw
@@ -74,7 +70,7 @@ def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
     # eq. (18)-(20): F_er, F_ev, -(w_in x), -C
     F[EPS, DR] = dwie_dr + dwen_dr
     F[EPS, DV] = dwen_dv
-    F[EPS, EPS] = -skew(w_ie + w_en)
+    F[EPS, EPS] = -skew((w_ie[0] + w_en[0], w_en[1], w_ie[2] + w_en[2]))
     F[EPS, DW] = -C_nb
     # eq. (21): -P_w (the cube: -J1 / (2 sqrt 2 L)); general arrays add the centripetal leak
     F[DW, DW] = array.dK_w(omega_ib_b)

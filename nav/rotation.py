@@ -6,9 +6,8 @@ import numpy as np
 
 def skew(v):
     """[v x]: the matrix with skew(v) @ u == cross(v, u)."""
-    return np.array([[0.0, -v[2], v[1]],
-                     [v[2], 0.0, -v[0]],
-                     [-v[1], v[0], 0.0]])
+    x, y, z = v
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
 
 
 def cross(a, b):
