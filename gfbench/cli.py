@@ -10,11 +10,20 @@ def _cmd_profiles(args):
     return 0
 
 
+def _cmd_benchmark(args):
+    from gfbench.benchmarks import run_all
+    run_all(args.profile)
+    return 0
+
+
 def build_parser():
     p = argparse.ArgumentParser(prog="gfbench", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("profiles", help="list the bundled flight profiles")
     s.set_defaults(func=_cmd_profiles)
+    s = sub.add_parser("benchmark", help="speed figures beside their baselines (make bench)")
+    s.add_argument("--profile", default=None, help="profile name or TOML path (default profile)")
+    s.set_defaults(func=_cmd_benchmark)
     return p
 
 

@@ -1,0 +1,54 @@
+"""`gfbench benchmark` (`make bench`): speed figures side by side with their baselines.
+
+Figures, not assertions: wall time depends on the machine. Each row prints what was
+measured, what it is compared with, and the target the issues set.
+"""
+import time
+
+from bench.profile import DEFAULT_PROFILE, load_profile
+from bench.truth import bare_stepping_s, fly
+
+# Baselines measured on this kind of machine (2 cores), from /work/shared/FACTS.md.
+FILTER_BASELINES = ("plain per-step numpy 18-state GF-INS ~5,800 steps/s; "
+                    "python-ins 15-state ~150 (covariance at IMU rate) / ~5,000 (at 1 s)")
+
+
+def truth_and_sensors(profile):
+    """Truth + sensor generation against bare JSBSim stepping, per simulated minute."""
+    from gfbench.pipeline import simulate, _TRUTH_CACHE
+    _TRUTH_CACHE.clear()
+    minutes = profile.duration_s / 60
+    bare = bare_stepping_s(profile)
+    t = time.perf_counter()
+    simulate(profile, seed=1)
+    gen = time.perf_counter() - t
+    return [("truth + sensors", f"{gen / minutes:.3f} s per sim-min",
+             f"bare JSBSim {bare / minutes:.3f} s per sim-min", f"ratio {gen / bare:.2f}")]
+
+
+def filter_speed(profile):
+    """IMU steps per second of one GF-INS on the default profile (truth made beforehand)."""
+    from gfbench.pipeline import nav_config, navigate, simulate
+    cfg = nav_config(profile)
+    run = simulate(profile, seed=1, cfg=cfg)
+    navigate(run, cfg)             # warm-up: numba kernels are compiled on first use
+    t = time.perf_counter()
+    navigate(run, cfg)
+    el = time.perf_counter() - t
+    return [("GF-INS filter", f"{len(run.truth) / el:,.0f} IMU steps/s", FILTER_BASELINES,
+             "target >= 30,000")]
+
+
+BENCHMARKS = [truth_and_sensors, filter_speed]
+
+
+def run_all(profile_name=DEFAULT_PROFILE, out=print):
+    profile = load_profile(profile_name or DEFAULT_PROFILE)
+    rows = []
+    for bench in BENCHMARKS:
+        rows.extend(bench(profile))
+    width = max(len(r[0]) for r in rows)
+    out(f"benchmarks on profile {profile.name} ({profile.duration_s:.0f} s of flight)")
+    for name, measured, baseline, target in rows:
+        out(f"  {name:<{width}}  {measured:<28} | baseline: {baseline} | {target}")
+    return rows
