@@ -1,0 +1,375 @@
+"""Flight profiles: TOML files in human units, checked and converted to SI once, here.
+
+Every key carries its unit in its name (lat_deg, alt_m, airspeed_kt, duration_s, ...).
+Layout (bundled examples in aircraft/profiles/):
+
+    name = "..."            must match the file name (without .toml)
+    description = "..."
+    aircraft = "c172x"      a model bundled with jsbsim, or aircraft/<name>/<name>.xml here
+    duration_s = 900        recorded span, t = 0 .. duration_s
+    sim_rate_hz = 200       optional (200); an integer multiple of imu.rate_hz
+
+    [initial]               lat_deg, lon_deg, heading_deg (true), on_ground, alt_m:
+                            air start: height above the WGS-84 ellipsoid (terrain at 0 m);
+                            ground start: the runway's ellipsoid height. airspeed_kt (true):
+                            required in the air, absent or 0 on the ground (parked, brakes
+                            on, engine idling).
+    [[timeline]]            t_s plus exactly one command: heading_deg, altitude_m (or
+                            altitude_ft), airspeed_kt, throttle, bank_deg, brakes, flaps_deg;
+                            see bench.autopilot for what each does on which aircraft.
+    [imu]                   half_size_m (0.1), lever_arm_m = [x, y, z] (body axes from the
+                            CG, |each| <= 2 m), grade (ideal | paper | tactical), rate_hz (100)
+    [gps]                   rate_hz (1, dividing the IMU rate), latency_s (0),
+                            outages_s = [[start, end], ...] (none)
+    [nav]                   ground start: alignment_s (>= 30, parked all along, no commands
+                            before it); air start: initial_bias_sigma_ug (the filter's initial
+                            accelerometer bias knowledge, 1 sigma, micro-g).
+
+Bad input raises ProfileError naming the file, the dotted key and what was expected.
+"""
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.autopilot import airframe
+from bench.fdm import aircraft_path
+from bench.units import DEG, FT, KT, UG
+
+PROFILE_DIR = Path(__file__).resolve().parent.parent / 'aircraft' / 'profiles'
+DEFAULT_PROFILE = 'c172x-takeoff-pattern'
+GRADES = ('ideal', 'paper', 'tactical')
+MIN_ALIGNMENT_S = 30.0
+MAX_LEVER_ARM_M = 2.0   # further from the CG is likelier a typo than an installation
+
+# TOML timeline key -> (Command.kind, factor to SI)
+TIMELINE_KEYS = {
+    'heading_deg': ('heading', DEG),
+    'altitude_m': ('altitude', 1.0),
+    'altitude_ft': ('altitude', FT),
+    'airspeed_kt': ('airspeed', KT),
+    'throttle': ('throttle', 1.0),
+    'bank_deg': ('bank', DEG),
+    'brakes': ('brakes', 1.0),
+    'flaps_deg': ('flaps', DEG),
+}
+_UNITS = ('deg', 'rad', 'm', 'ft', 'km', 'kt', 'mps', 's', 'ms', 'hz', 'ug', 'mg', 'g', 'norm')
+
+
+class ProfileError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class InitialState:
+    lat_rad: float
+    lon_rad: float
+    alt_m: float            # air start: height above the WGS-84 ellipsoid;
+                            # ground start: terrain elevation (ellipsoid height) of the runway
+    on_ground: bool
+    airspeed_mps: float     # 0 on the ground
+    heading_rad: float
+
+
+@dataclass(frozen=True)
+class Command:              # one timeline entry; value in SI (rad, m, m/s, 0..1)
+    t_s: float
+    kind: str
+    value: float
+
+
+@dataclass(frozen=True)
+class ImuSpec:
+    half_size_m: float = 0.1
+    lever_arm_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    grade: str = 'paper'
+    rate_hz: float = 100.0
+
+
+@dataclass(frozen=True)
+class GpsSpec:
+    rate_hz: float = 1.0
+    latency_s: float = 0.0
+    outages_s: tuple[tuple[float, float], ...] = ()
+
+
+@dataclass(frozen=True)
+class NavSpec:
+    alignment_s: float | None = None              # ground start: parked alignment at power-up
+    initial_bias_sigma_mps2: float | None = None  # air start: initial accelerometer bias 1 sigma
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    description: str
+    path: str               # absolute path of the TOML
+    text: str               # full TOML text, recorded in logs
+    aircraft: str
+    duration_s: float
+    sim_rate_hz: float
+    initial: InitialState
+    timeline: tuple[Command, ...]
+    imu: ImuSpec
+    gps: GpsSpec
+    nav: NavSpec
+
+
+def load_profile(name_or_path):
+    """A bundled profile by name (aircraft/profiles/<name>.toml) or a TOML file anywhere."""
+    path = Path(name_or_path)
+    if path.suffix != '.toml' and len(path.parts) == 1:
+        path = PROFILE_DIR / f'{name_or_path}.toml'
+        if not path.is_file():
+            names = ', '.join(p.stem for p in sorted(PROFILE_DIR.glob('*.toml')))
+            raise ProfileError(f"{path}: no bundled profile {name_or_path!r}; expected one of "
+                               f"{names}, or a path to a .toml file")
+    path = path.resolve()
+    try:
+        text = path.read_text(encoding='utf-8')
+    except OSError as e:
+        raise ProfileError(f"{path}: cannot read the profile: {e.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ProfileError(f"{path}: not valid TOML: {e}") from None
+    return _parse(path, text, data)
+
+
+def list_profiles():
+    """(name, description, path) of every bundled profile, sorted by name."""
+    profiles = [load_profile(p) for p in sorted(PROFILE_DIR.glob('*.toml'))]
+    return [(p.name, p.description, p.path) for p in profiles]
+
+
+_REQUIRED = object()
+
+
+def _check(path, key, x, expected, ok=lambda x: True):
+    """A finite int or float (not a boolean) passing ok(x), as float; else ProfileError."""
+    if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+        raise ProfileError(f"{path}: {key}: expected {expected}, got {_show(x)}")
+    if not ok(x):
+        raise ProfileError(f"{path}: {key}: {x} is out of range; expected {expected}")
+    return float(x)
+
+
+class _Table:
+    """Typed, checked access to one TOML table that may hold only the given keys."""
+
+    def __init__(self, path, data, where, keys, expected='a table'):
+        self.path, self.where = path, where
+        if not isinstance(data, dict):
+            raise ProfileError(f"{path}: {where}: expected {expected}, got {_show(data)}")
+        for key in data:
+            if key not in keys:
+                self.fail(key, f"unknown key; {_suggest(key, keys)}")
+        self.data = data
+
+    def key(self, key):
+        return f"{self.where}.{key}" if self.where else key
+
+    def fail(self, key, message):
+        raise ProfileError(f"{self.path}: {self.key(key) if key else self.where}: {message}")
+
+    def get(self, key, default, expected):
+        if key in self.data:
+            return self.data[key]
+        if default is _REQUIRED:
+            self.fail(key, f"missing; expected {expected}")
+        return default
+
+    def number(self, key, expected, default=_REQUIRED, ok=lambda x: True):
+        if key not in self.data and default is not _REQUIRED:
+            return default
+        return _check(self.path, self.key(key), self.get(key, default, expected), expected, ok)
+
+    def numbers(self, key, n, expected, ok=lambda x: True):
+        """An array of n numbers, each checked: the key's elements are named key[i]."""
+        x = self.get(key, _REQUIRED, f"an array of {n} numbers")
+        if not isinstance(x, list) or len(x) != n:
+            self.fail(key, f"expected an array of {n} numbers, got {_show(x)}")
+        return tuple(_check(self.path, f"{self.key(key)}[{i}]", v, expected, ok)
+                     for i, v in enumerate(x))
+
+    def string(self, key, expected, default=_REQUIRED):
+        x = self.get(key, default, expected)
+        if not isinstance(x, str) or not x.strip():
+            self.fail(key, f"expected {expected}, got {_show(x)}")
+        return x
+
+    def boolean(self, key, expected):
+        x = self.get(key, _REQUIRED, expected)
+        if not isinstance(x, bool):
+            self.fail(key, f"expected {expected}, got {_show(x)}")
+        return x
+
+    def table(self, key, keys, default=_REQUIRED):
+        return _Table(self.path, self.get(key, default, 'a table'), self.key(key), keys)
+
+    def refuse(self, key, why):
+        if key in self.data:
+            self.fail(key, f"not allowed: {why}")
+
+
+def _show(x):
+    kind = {bool: 'a boolean', str: 'a string', int: 'a number', float: 'a number',
+            list: 'an array', dict: 'a table'}.get(type(x), type(x).__name__)
+    return kind if isinstance(x, (list, dict)) else f"{kind} ({x!r})"
+
+
+def _stem(key):
+    head, _, tail = key.rpartition('_')
+    return head if head and tail in _UNITS else key
+
+
+def _suggest(key, allowed):
+    same = sorted(k for k in allowed if _stem(k) == _stem(key))
+    if same:
+        return f"the unit is part of the name: expected {' or '.join(same)}"
+    return f"expected one of {', '.join(sorted(allowed))}"
+
+
+def _parse(path, text, data):
+    top = _Table(path, data, '', ('name', 'description', 'aircraft', 'duration_s', 'sim_rate_hz',
+                                  'initial', 'timeline', 'imu', 'gps', 'nav'))
+    name = top.string('name', 'the profile name (the file name without .toml)')
+    if name != path.stem:
+        top.fail('name', f"{name!r} differs from the file name; expected {path.stem!r}")
+    description = top.string('description', 'a one-line description')
+    aircraft = top.string('aircraft', 'a JSBSim aircraft name')
+    if aircraft_path(aircraft) is None:
+        top.fail('aircraft', f"unknown aircraft {aircraft!r}; expected a model bundled with "
+                             "jsbsim (e.g. c172x, c310, f16) or a folder "
+                             f"aircraft/{aircraft}/{aircraft}.xml in this project")
+    imu = _imu(top.table('imu', ('half_size_m', 'lever_arm_m', 'grade', 'rate_hz'), {}))
+    sim_rate = top.number('sim_rate_hz', 'a rate in Hz, an integer multiple of imu.rate_hz',
+                          200.0, lambda x: x > 0 and _is_multiple(x, imu.rate_hz))
+    duration = top.number('duration_s', 'a positive duration in s, a whole number of IMU '
+                          'samples', ok=lambda x: x > 0 and _is_multiple(x * imu.rate_hz, 1))
+    initial = _initial(top.table('initial', ('lat_deg', 'lon_deg', 'alt_m', 'on_ground',
+                                             'airspeed_kt', 'heading_deg')))
+    nav = _nav(top.table('nav', ('alignment_s', 'initial_bias_sigma_ug'), {}),
+               initial.on_ground, duration)
+    gps = _gps(top.table('gps', ('rate_hz', 'latency_s', 'outages_s'), {}), imu.rate_hz, duration)
+    timeline = _timeline(top, aircraft, initial, nav, duration)
+    return Profile(name, description, str(path), text, aircraft, duration, sim_rate, initial,
+                   timeline, imu, gps, nav)
+
+
+def _is_multiple(x, unit):
+    n = round(x / unit)
+    return n >= 1 and abs(n * unit - x) <= 1e-9 * max(abs(x), 1.0)
+
+
+def _initial(t):
+    lat = t.number('lat_deg', 'a latitude in (-90, 90) deg', ok=lambda x: -90 < x < 90)
+    lon = t.number('lon_deg', 'a longitude in [-180, 180] deg', ok=lambda x: -180 <= x <= 180)
+    alt = t.number('alt_m', 'an ellipsoid height in [-500, 20000] m',
+                   ok=lambda x: -500 <= x <= 20000)
+    on_ground = t.boolean('on_ground', 'true (parked on a runway) or false (air start)')
+    heading = t.number('heading_deg', 'a true heading in [0, 360) deg', ok=lambda x: 0 <= x < 360)
+    if on_ground:
+        airspeed = t.number('airspeed_kt', '0 (or nothing): a ground start is parked', 0.0,
+                            lambda x: x == 0)
+    else:
+        airspeed = t.number('airspeed_kt', 'a positive true airspeed in kt for an air start',
+                            ok=lambda x: x > 0)
+    return InitialState(lat * DEG, lon * DEG, alt, on_ground, airspeed * KT, heading * DEG)
+
+
+def _imu(t):
+    half_size = t.number('half_size_m', 'a positive cube half-size in m', 0.1, lambda x: x > 0)
+    arm = (t.numbers('lever_arm_m', 3, f'a body-axis offset from the CG within '
+                     f'+-{MAX_LEVER_ARM_M:g} m', lambda x: abs(x) <= MAX_LEVER_ARM_M)
+           if 'lever_arm_m' in t.data else (0.0, 0.0, 0.0))
+    grade = t.string('grade', f"one of {', '.join(GRADES)}", 'paper')
+    if grade not in GRADES:
+        t.fail('grade', f"unknown grade {grade!r}; expected one of {', '.join(GRADES)}")
+    rate = t.number('rate_hz', 'a positive rate in Hz', 100.0, lambda x: x > 0)
+    return ImuSpec(half_size, arm, grade, rate)
+
+
+def _gps(t, imu_rate, duration):
+    rate = t.number('rate_hz', 'a rate in Hz dividing the IMU rate (epochs on IMU samples)',
+                    1.0, lambda x: 0 < x <= imu_rate and _is_multiple(imu_rate, x))
+    latency = t.number('latency_s', 'a latency in s, >= 0 and shorter than the flight', 0.0,
+                       lambda x: 0 <= x < duration)
+    raw = t.get('outages_s', [], 'an array of [start, end] pairs in s')
+    if not isinstance(raw, list):
+        t.fail('outages_s', f"expected an array of [start, end] pairs in s, got {_show(raw)}")
+    outages, end_before = [], 0.0
+    for i, pair in enumerate(raw):
+        key = t.key(f'outages_s[{i}]')
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise ProfileError(f"{t.path}: {key}: expected a [start, end] pair in s, "
+                               f"got {_show(pair)}")
+        start = _check(t.path, f'{key}[0]', pair[0], f'a start in [{end_before:g}, '
+                       f'{duration:g}) s: inside the flight, after the previous outage',
+                       lambda x: end_before <= x < duration)
+        end = _check(t.path, f'{key}[1]', pair[1], f'an end in ({start:g}, {duration:g}] s',
+                     lambda x: start < x <= duration)
+        outages.append((start, end))
+        end_before = end
+    return GpsSpec(rate, latency, tuple(outages))
+
+
+def _nav(t, on_ground, duration):
+    if on_ground:
+        t.refuse('initial_bias_sigma_ug', 'a ground start estimates the biases during its '
+                                          'alignment; expected alignment_s only')
+        alignment = t.number('alignment_s', f'the parked alignment in s, in '
+                             f'[{MIN_ALIGNMENT_S:g}, {duration:g}] (required for a ground '
+                             'start)', ok=lambda x: MIN_ALIGNMENT_S <= x <= duration)
+        return NavSpec(alignment_s=alignment)
+    t.refuse('alignment_s', 'an air start has no parked alignment; expected '
+                            'initial_bias_sigma_ug')
+    bias = t.number('initial_bias_sigma_ug', "the filter's initial accelerometer bias "
+                    "knowledge (1 sigma) in micro-g, > 0 (required for an air start)",
+                    ok=lambda x: x > 0)
+    return NavSpec(initial_bias_sigma_mps2=bias * UG)
+
+
+def _timeline(top, aircraft, initial, nav, duration):
+    raw = top.get('timeline', [], 'an array of tables')
+    if not isinstance(raw, list):
+        top.fail('timeline', f"expected an array of tables ([[timeline]]), got {_show(raw)}")
+    af = airframe(aircraft)
+    supported = [k for k, (kind, _) in TIMELINE_KEYS.items() if kind in af.commands]
+    terrain_m = initial.alt_m if initial.on_ground else 0.0
+    limits = {  # kind -> (check on the SI value, what is expected)
+        'heading': (lambda x: 0 <= x < 2 * math.pi, 'a true heading in [0, 360) deg'),
+        'altitude': (lambda x: terrain_m < x <= 15000, f'an ellipsoid height above the terrain '
+                                                       f'({terrain_m:g} m), <= 15000 m'),
+        'airspeed': (lambda x: x > 0, 'a positive true airspeed'),
+        'throttle': (lambda x: 0 <= x <= 1, 'a throttle setting in [0, 1]'),
+        'bank': (lambda x: abs(x) < math.pi / 2, 'a bank angle in (-90, 90) deg'),
+        'brakes': (lambda x: 0 <= x <= 1, 'a brake setting in [0, 1]'),
+        'flaps': (lambda x: 0 <= x <= af.flaps_max_deg * DEG * (1 + 1e-12),
+                  f'a flap angle in [0, {af.flaps_max_deg:g}] deg'),
+    }
+    commands, t_before = [], 0.0
+    for i, entry in enumerate(raw):
+        t = _Table(top.path, entry, f"timeline[{i}]", ('t_s', *TIMELINE_KEYS),
+                   'a table with t_s and one command')
+        keys = [k for k in entry if k != 't_s']
+        if len(keys) != 1:
+            found = f"{len(keys)} commands ({', '.join(keys)})" if keys else 'no command'
+            t.fail('', f"{found}; expected t_s plus exactly one of {', '.join(supported)}")
+        key = keys[0]
+        kind, factor = TIMELINE_KEYS[key]
+        if kind not in af.commands:
+            t.fail(key, f"the {aircraft} cannot execute {kind} commands; expected one of "
+                        f"{', '.join(supported)}")
+        value = t.number(key, 'a number') * factor
+        ok, expected = limits[kind]
+        if not ok(value):
+            t.fail(key, f"{entry[key]} is out of range; expected {expected}")
+        t_s = t.number('t_s', f'a time in [{t_before:g}, {duration:g}] s (in order, within '
+                       'the flight)', ok=lambda x: t_before <= x <= duration)
+        if nav.alignment_s is not None and t_s < nav.alignment_s:
+            t.fail('t_s', f"{t_s:g} s is inside the parked alignment; expected >= "
+                          f"nav.alignment_s = {nav.alignment_s:g} s")
+        commands.append(Command(t_s, kind, value))
+        t_before = t_s
+    return tuple(commands)
