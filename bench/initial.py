@@ -19,16 +19,17 @@ def air_start(cfg, array, truth0, lumped_bias0, fix0, rng):
     cfg.initial_bias_sigma (truth + error)."""
     if cfg.initial_bias_sigma_mps2 is None:
         raise ValueError("an air start needs the profile's [nav] initial_bias_sigma_ug")
-    eps = rng.normal(0.0, [cfg.sigma_tilt_rad, cfg.sigma_tilt_rad, cfg.sigma_heading_rad])
+    tilt, heading = cfg.air_start_sigma_tilt_rad, cfg.air_start_sigma_heading_rad
+    eps = rng.normal(0.0, [tilt, tilt, heading])
     # C_nb_hat = (I - [eps x]) C_nb, re-orthonormalised through the quaternion
     C_hat = (np.eye(3) - skew(eps)) @ mat_from_quat(truth0['q_nb'])
     u, _, vt = np.linalg.svd(C_hat)
-    omega = truth0['omega_ib_b'] + rng.normal(0.0, cfg.sigma_rate_radps, 3)
+    omega = truth0['omega_ib_b'] + rng.normal(0.0, cfg.air_start_sigma_rate_radps, 3)
     bias = lumped_bias0 + rng.normal(0.0, cfg.initial_bias_sigma_mps2, array.size)
     state = NavState(float(truth0['t_s']), float(fix0['lat_rad']), float(fix0['lon_rad']),
                      float(fix0['h_m']), np.array(fix0['v_n'], float), quat_from_mat(u @ vt),
                      omega, bias)
-    P0 = initial_covariance(cfg, array, [fix0['sigma_lat_rad'], fix0['sigma_lon_rad'],
-                                         fix0['sigma_h_m']], fix0['sigma_v_mps'],
+    P0 = initial_covariance(array, [fix0['sigma_lat_rad'], fix0['sigma_lon_rad'], fix0['sigma_h_m']],
+                            fix0['sigma_v_mps'], tilt, heading, cfg.air_start_sigma_rate_radps,
                             cfg.initial_bias_sigma_mps2)
     return AirStart(state, P0)

@@ -97,6 +97,7 @@ class GpsSpec:
 class NavSpec:
     alignment_s: float | None = None              # ground start: parked alignment at power-up
     initial_bias_sigma_mps2: float | None = None  # air start: initial accelerometer bias 1 sigma
+    lateral_velocity_sigma_mps: float | None = None  # the airframe's sideslip, if not the default
 
 
 @dataclass(frozen=True)
@@ -249,7 +250,8 @@ def _parse(path, text, data):
                           'samples', ok=lambda x: x > 0 and _is_multiple(x * imu.rate_hz, 1))
     initial = _initial(top.table('initial', ('lat_deg', 'lon_deg', 'alt_m', 'on_ground',
                                              'airspeed_kt', 'heading_deg')))
-    nav = _nav(top.table('nav', ('alignment_s', 'initial_bias_sigma_ug'), {}),
+    nav = _nav(top.table('nav', ('alignment_s', 'initial_bias_sigma_ug',
+                                 'lateral_velocity_sigma_mps'), {}),
                initial.on_ground, duration)
     gps = _gps(top.table('gps', ('rate_hz', 'latency_s', 'outages_s'), {}), imu.rate_hz, duration)
     timeline = _timeline(top, aircraft, initial, nav, duration)
@@ -315,19 +317,21 @@ def _gps(t, imu_rate, duration):
 
 
 def _nav(t, on_ground, duration):
+    lateral = t.number('lateral_velocity_sigma_mps', "the fixed-wing sideslip pseudo-"
+                       "measurement's 1 sigma in m/s, > 0", None, lambda x: x > 0)
     if on_ground:
         t.refuse('initial_bias_sigma_ug', 'a ground start estimates the biases during its '
                                           'alignment; expected alignment_s only')
         alignment = t.number('alignment_s', f'the parked alignment in s, in '
                              f'[{MIN_ALIGNMENT_S:g}, {duration:g}] (required for a ground '
                              'start)', ok=lambda x: MIN_ALIGNMENT_S <= x <= duration)
-        return NavSpec(alignment_s=alignment)
+        return NavSpec(alignment_s=alignment, lateral_velocity_sigma_mps=lateral)
     t.refuse('alignment_s', 'an air start has no parked alignment; expected '
                             'initial_bias_sigma_ug')
     bias = t.number('initial_bias_sigma_ug', "the filter's initial accelerometer bias "
                     "knowledge (1 sigma) in micro-g, > 0 (required for an air start)",
                     ok=lambda x: x > 0)
-    return NavSpec(initial_bias_sigma_mps2=bias * UG)
+    return NavSpec(initial_bias_sigma_mps2=bias * UG, lateral_velocity_sigma_mps=lateral)
 
 
 def _timeline(top, aircraft, initial, nav, duration):

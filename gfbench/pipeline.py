@@ -49,6 +49,8 @@ def truth_of(profile):
 def nav_config(profile, grade=None, mode=None):
     overrides = {"alignment_s": profile.nav.alignment_s,
                  "initial_bias_sigma_mps2": profile.nav.initial_bias_sigma_mps2}
+    if profile.nav.lateral_velocity_sigma_mps is not None:
+        overrides["lateral_velocity_sigma_mps"] = profile.nav.lateral_velocity_sigma_mps
     if mode is not None:
         overrides["mode"] = mode
     return load_config(grade_name=grade or profile.imu.grade, **overrides)

@@ -21,6 +21,9 @@ class NavConfig:
     sigma_tilt_rad: float
     sigma_heading_rad: float
     sigma_rate_radps: float
+    air_start_sigma_tilt_rad: float
+    air_start_sigma_heading_rad: float
+    air_start_sigma_rate_radps: float
     lateral_velocity_sigma_mps: float
     zupt_sigma_mps: float
     zero_rate_sigma_radps: float
@@ -46,6 +49,8 @@ _SPEC = {
     "bias_walk_ug_per_rts": (float, REQUIRED),
     "sigma_velocity_mps": (float, REQUIRED), "sigma_tilt_deg": (float, REQUIRED),
     "sigma_heading_deg": (float, REQUIRED), "sigma_rate_dps": (float, REQUIRED),
+    "air_start_sigma_tilt_deg": (float, REQUIRED), "air_start_sigma_heading_deg": (float, REQUIRED),
+    "air_start_sigma_rate_dps": (float, REQUIRED),
     "lateral_velocity_sigma_mps": (float, REQUIRED), "zupt_sigma_mps": (float, REQUIRED),
     "zero_rate_sigma_dps": (float, REQUIRED), "motion_threshold_mg": (float, REQUIRED),
     "gps_gate_probability": (float, REQUIRED), "divergence_window_fixes": (int, REQUIRED),
@@ -61,7 +66,8 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
         raise ConfigError(f"{where}: key 'mode' must be one of {MODES}, got {t['mode']!r}")
     for key in ("epoch_s", "output_rate_hz", "lateral_velocity_sigma_mps", "zupt_sigma_mps",
                 "zero_rate_sigma_dps", "sigma_velocity_mps", "sigma_tilt_deg",
-                "sigma_heading_deg", "sigma_rate_dps", "motion_threshold_mg"):
+                "sigma_heading_deg", "sigma_rate_dps", "motion_threshold_mg",
+                "air_start_sigma_tilt_deg", "air_start_sigma_heading_deg", "air_start_sigma_rate_dps"):
         if not t[key] > 0:
             raise ConfigError(f"{where}: key {key!r} must be > 0, got {t[key]}")
     if not 0 < t["gps_gate_probability"] < 1:
@@ -73,6 +79,9 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
         bias_walk_psd=(t["bias_walk_ug_per_rts"] * 1e-6 * G0) ** 2,
         sigma_velocity_mps=t["sigma_velocity_mps"], sigma_tilt_rad=t["sigma_tilt_deg"] * d2r,
         sigma_heading_rad=t["sigma_heading_deg"] * d2r, sigma_rate_radps=t["sigma_rate_dps"] * d2r,
+        air_start_sigma_tilt_rad=t["air_start_sigma_tilt_deg"] * d2r,
+        air_start_sigma_heading_rad=t["air_start_sigma_heading_deg"] * d2r,
+        air_start_sigma_rate_radps=t["air_start_sigma_rate_dps"] * d2r,
         lateral_velocity_sigma_mps=t["lateral_velocity_sigma_mps"],
         zupt_sigma_mps=t["zupt_sigma_mps"], zero_rate_sigma_radps=t["zero_rate_sigma_dps"] * d2r,
         motion_threshold_mps2=t["motion_threshold_mg"] * 1e-3 * G0,

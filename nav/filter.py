@@ -225,17 +225,17 @@ def ground_start(cfg, array, t0, first_fix, block, heading_rad, imu_rate_hz):
     state = NavState(t0, lat, float(first_fix['lon_rad']), float(first_fix['h_m']), np.zeros(3),
                      quat_from_mat(C_nb), C_nb.T @ earth.omega_ie_n(lat), np.zeros(array.size))
     sig_r = [first_fix['sigma_lat_rad'], first_fix['sigma_lon_rad'], first_fix['sigma_h_m']]
-    return state, initial_covariance(cfg, array, sig_r, cfg.sigma_velocity_mps,
+    return state, initial_covariance(array, sig_r, cfg.sigma_velocity_mps, cfg.sigma_tilt_rad,
+                                     cfg.sigma_heading_rad, cfg.sigma_rate_radps,
                                      cfg.initial_bias_sigma)
 
 
-def initial_covariance(cfg, array, sigma_r, sigma_v, sigma_bias):
-    """Diagonal P0 from 1-sigma values; attitude: tilt and heading sigmas in n."""
+def initial_covariance(array, sigma_r, sigma_v, sigma_tilt, sigma_heading, sigma_rate, sigma_bias):
+    """Diagonal P0 from 1-sigma values; attitude as tilt (N, E) and heading (D) in n."""
     sig = np.zeros(n_states(array.size))
     sig[DR] = sigma_r
     sig[DV] = sigma_v
-    sig[EPS] = [cfg.sigma_tilt_rad, cfg.sigma_tilt_rad, cfg.sigma_heading_rad]
-    sig[DW] = cfg.sigma_rate_radps
+    sig[EPS] = [sigma_tilt, sigma_tilt, sigma_heading]
+    sig[DW] = sigma_rate
     sig[DB] = sigma_bias
     return np.diag(sig**2)
-
