@@ -28,6 +28,11 @@ class NavConfig:
     zupt_sigma_mps: float
     zero_rate_sigma_radps: float
     motion_threshold_mps2: float
+    realign_after_rejections: int
+    realign_min_speed_mps: float
+    realign_sigma_tilt_rad: float
+    realign_sigma_heading_rad: float
+    realign_sigma_rate_radps: float
     gps_gate_probability: float
     divergence_window_fixes: int
     divergence_nis_factor: float
@@ -53,6 +58,9 @@ _SPEC = {
     "air_start_sigma_rate_dps": (float, REQUIRED),
     "lateral_velocity_sigma_mps": (float, REQUIRED), "zupt_sigma_mps": (float, REQUIRED),
     "zero_rate_sigma_dps": (float, REQUIRED), "motion_threshold_mg": (float, REQUIRED),
+    "realign_after_rejections": (int, REQUIRED), "realign_min_speed_mps": (float, REQUIRED),
+    "realign_sigma_tilt_deg": (float, REQUIRED), "realign_sigma_heading_deg": (float, REQUIRED),
+    "realign_sigma_rate_dps": (float, REQUIRED),
     "gps_gate_probability": (float, REQUIRED), "divergence_window_fixes": (int, REQUIRED),
     "divergence_nis_factor": (float, REQUIRED), "divergence_rejections": (int, REQUIRED),
 }
@@ -67,7 +75,9 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
     for key in ("epoch_s", "output_rate_hz", "lateral_velocity_sigma_mps", "zupt_sigma_mps",
                 "zero_rate_sigma_dps", "sigma_velocity_mps", "sigma_tilt_deg",
                 "sigma_heading_deg", "sigma_rate_dps", "motion_threshold_mg",
-                "air_start_sigma_tilt_deg", "air_start_sigma_heading_deg", "air_start_sigma_rate_dps"):
+                "air_start_sigma_tilt_deg", "air_start_sigma_heading_deg", "air_start_sigma_rate_dps",
+                "realign_after_rejections", "realign_sigma_tilt_deg", "realign_sigma_heading_deg",
+                "realign_sigma_rate_dps"):
         if not t[key] > 0:
             raise ConfigError(f"{where}: key {key!r} must be > 0, got {t[key]}")
     if not 0 < t["gps_gate_probability"] < 1:
@@ -85,6 +95,11 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
         lateral_velocity_sigma_mps=t["lateral_velocity_sigma_mps"],
         zupt_sigma_mps=t["zupt_sigma_mps"], zero_rate_sigma_radps=t["zero_rate_sigma_dps"] * d2r,
         motion_threshold_mps2=t["motion_threshold_mg"] * 1e-3 * G0,
+        realign_after_rejections=t["realign_after_rejections"],
+        realign_min_speed_mps=t["realign_min_speed_mps"],
+        realign_sigma_tilt_rad=t["realign_sigma_tilt_deg"] * d2r,
+        realign_sigma_heading_rad=t["realign_sigma_heading_deg"] * d2r,
+        realign_sigma_rate_radps=t["realign_sigma_rate_dps"] * d2r,
         gps_gate_probability=t["gps_gate_probability"],
         divergence_window_fixes=t["divergence_window_fixes"],
         divergence_nis_factor=t["divergence_nis_factor"],

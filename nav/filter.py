@@ -11,7 +11,7 @@ from collections import deque
 
 import numpy as np
 
-from . import earth, kalman, measurements
+from . import earth, kalman, measurements, realign
 from .errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, noise_psd, system_matrix
 from .mechanisation import NavState, Strapdown
 from .rotation import mat_from_euler, quat_from_mat
@@ -65,7 +65,10 @@ class GfIns:
         self._f_ref = None
         self._recent_nis = deque(maxlen=cfg.divergence_window_fixes)
         self._reject_streak = 0
+        self._prev_fix = None
+        self._recent_f_b = deque(maxlen=int(round(1.0 / cfg.epoch_s)))  # block means, last 1 s
         self.rejected = 0
+        self.realignments = []              # (t, reason) of each re-alignment from GPS
         self.diverged_at = None
         self.states = []
         self._nav_dtype = nav_dtype(array.size)
@@ -94,6 +97,7 @@ class GfIns:
         if self.aligning:
             self._check_motion(block)
         f_n = ins.run(block, self.dt)
+        self._recent_f_b.append(ins.f_b_mean)
         C_nb = ins.C_nb
         F = system_matrix(self.array, ins.lat, ins.h, ins.v_n, C_nb, f_n, ins.omega_ib_b)
         Phi, Qd = kalman.discretise(F, noise_matrix(self.array, C_nb), self.Q, cfg.epoch_s)
@@ -133,6 +137,11 @@ class GfIns:
         else:
             self.rejected += 1
             self._reject_streak += 1
+        prev, self._prev_fix = self._prev_fix, fix
+        if (not accepted and self._reject_streak >= self.cfg.realign_after_rejections
+                and prev is not None and fix['t_s'] - prev['t_s'] <= 1.5
+                and np.hypot(*fix['v_n'][:2]) >= self.cfg.realign_min_speed_mps):
+            x = self._realign(prev, fix)
         rec = np.zeros((), INNOVATION_DTYPE)
         rec['t_s'], rec['nu'], rec['S'], rec['nis'], rec['accepted'] = fix['t_s'], nu, S, nis, accepted
         self.innovations.append(rec)
@@ -146,6 +155,28 @@ class GfIns:
                           f"{cfg.divergence_window_fixes} fixes exceeds "
                           f"{cfg.divergence_nis_factor:g} x 6")
         return x
+
+    def _realign(self, prev, fix):
+        """Rebuild the solution from GPS (nav.realign) and restart the covariance; the bias
+        estimates and their uncertainty are kept. Returns the (zero) error state."""
+        cfg, ins = self.cfg, self.ins
+        C_nb, omega_nb_n = realign.from_gps(np.mean(self._recent_f_b, 0), prev, fix)
+        lat, h = float(fix['lat_rad']), float(fix['h_m'])
+        omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, fix['v_n'])
+        dt_fix = ins.t - float(fix['t_s'])          # the fix is this old (latency)
+        ins.set_state(NavState(ins.t, lat + fix['v_n'][0] * dt_fix / earth.radii(lat)[1], float(fix['lon_rad']),
+                               h - fix['v_n'][2] * dt_fix, np.array(fix['v_n'], float),
+                               quat_from_mat(C_nb), C_nb.T @ (omega_in + omega_nb_n), ins.b))
+        bias_block = self.P[DB, DB].copy()
+        self.P = initial_covariance(self.array, [fix['sigma_lat_rad'], fix['sigma_lon_rad'], fix['sigma_h_m']],
+                                    fix['sigma_v_mps'], cfg.realign_sigma_tilt_rad,
+                                    cfg.realign_sigma_heading_rad, cfg.realign_sigma_rate_radps, 0.0)
+        self.P[DB, DB] = bias_block
+        self._reject_streak = 0
+        self._recent_nis.clear()
+        self.realignments.append((ins.t, f"{self.cfg.realign_after_rejections} GPS fixes in a row "
+                                         "rejected: attitude rebuilt from GPS"))
+        return np.zeros(self.n)
 
     def _diverge(self, reason):
         if self.diverged_at is None:
@@ -197,6 +228,8 @@ class GfIns:
     def summary(self):
         nis = np.array([r['nis'] for r in self.innovations])
         return {"fixes": len(nis), "rejected": self.rejected,
+                "realignments": len(self.realignments),
+                "realigned_at_s": [t for t, _ in self.realignments],
                 "nis_mean": float(nis.mean()) if len(nis) else float("nan"),
                 "diverged": self.diverged_at is not None,
                 "diverged_at_s": self.diverged_at[0] if self.diverged_at else None,

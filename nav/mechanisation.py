@@ -105,6 +105,9 @@ class Strapdown:
         estimate is constant over a block: it only changes at filter updates.
         """
         A = np.ascontiguousarray(A, dtype=float)
+        # the block's mean body specific force, for re-alignment; without the centripetal
+        # term, which needs the rate being re-aligned (< 0.01 m/s^2 at aircraft rates)
+        self.f_b_mean = (A.mean(0) - self.b) @ self._P_f.T
         f_n = _integrate(self.x, self.b, A, self._P_f, self._P_w, self._K_f, self._K_w,
                          self._quad_w, dt)
         self.t += dt * len(A)

@@ -168,3 +168,34 @@ def test_alignment_estimates_the_angular_bias_combination():
     # 1 mg on the 4 sensors of one J1 row, through 1/(2 sqrt 2 L), is this angular acceleration
     per_mg = 2 * 1e-3 * 9.80665 / (2 * np.sqrt(2) * profile.imu.half_size_m)
     assert np.abs(wdot_err).max() < 0.2 * per_mg, wdot_err / per_mg
+
+
+def test_triad_recovers_the_attitude_exactly():
+    """Noise-free vector pairs give back the attitude: level-pitch coordinated flight."""
+    from nav.realign import triad
+    from nav.rotation import mat_from_euler
+    for roll, heading in [(0.0, 0.3), (np.radians(30), 2.0), (np.radians(-25), -2.5)]:
+        C_nb = mat_from_euler(roll, 0.0, heading)
+        # a level turn: lift along -z_b balances gravity and the centripetal acceleration
+        f_n = C_nb @ np.array([0.0, 0.0, -9.81 / np.cos(roll)])
+        f_b = C_nb.T @ f_n
+        # exact pairs: the rotation is recovered to round-off
+        assert np.allclose(triad(f_b, f_n, heading), C_nb, atol=1e-12)
+
+
+def test_gps_outage_is_reported_and_survived():
+    """The gyro-free INS cannot bridge the 30 s outage (the angular random walk of the
+    integrated rate), so the filter must say so and re-align from GPS afterwards."""
+    profile = load_profile("c172x-gps-outage-turns")
+    run, res = run_seed(profile, 1)
+    summ = res.summary
+    start, end = profile.gps.outages_s[0]
+    assert summ["diverged"] and summ["diverged_at_s"] >= start
+    assert summ["realignments"] >= 1 and all(t >= end for t in summ["realigned_at_s"])
+    ch, T = errors(run, res)
+    late = T['t_s'] >= T['t_s'][-1] - 60.0
+    # the last minute, well after recovery: as good as an uninterrupted flight (see the
+    # default profile's bounds: 10 m horizontal, 3 deg attitude)
+    e_r = ch["pos"][0][late]
+    assert np.sqrt(np.mean(np.sum(e_r[:, :2] ** 2, 1))) < 10.0
+    assert np.degrees(np.sqrt(np.mean(ch["att"][0][late] ** 2, 0))).max() < 3.0
