@@ -23,12 +23,16 @@ def discretise(F, G, Q, dt):
     A = F * dt
     A2 = A @ A
     Phi = np.eye(n) + A + A2 / 2 + A2 @ A / 6
-    W = G @ Q @ G.T
+    W = (G * np.diag(Q)) @ G.T if _is_diagonal(Q) else G @ Q @ G.T
     FW = F @ W
     FWFt = FW @ F.T
     F2W = F @ FW
     Qd = W * dt + (FW + FW.T) * (dt**2 / 2) + (F2W + F2W.T + 2 * FWFt) * (dt**3 / 6)
     return Phi, Qd
+
+
+def _is_diagonal(Q):
+    return not np.any(Q - np.diag(np.diag(Q)))
 
 
 def van_loan(F, G, Q, dt):
@@ -82,10 +86,14 @@ def innovation(x, P, z, H, R):
 
 
 def update(x, P, z, H, R):
-    """Joseph-form update: P = (I - K H) P (I - K H)^T + K R K^T."""
+    """Joseph-form update: P = (I - K H) P (I - K H)^T + K R K^T.
+
+    Evaluated expanded, P - K H P - (K H P)^T + K S K^T, which is the same expression
+    for any gain K (no optimality assumed) with two fewer n x n products.
+    """
     nu, S, nis = innovation(x, P, z, H, R)
-    PHt = P @ H.T
-    K = np.linalg.solve(S, PHt.T).T if len(nu) > 1 else PHt / S[0, 0]   # K = P H^T S^-1
-    I_KH = np.eye(len(P)) - K @ H
-    P_new = I_KH @ P @ I_KH.T + K @ R @ K.T
+    HP = H @ P
+    K = np.linalg.solve(S, HP).T if len(nu) > 1 else HP.T / S[0, 0]    # K = P H^T S^-1
+    KHP = K @ HP
+    P_new = P - KHP - KHP.T + K @ S @ K.T
     return Update(K @ nu, 0.5 * (P_new + P_new.T), nu, S, nis)
