@@ -23,7 +23,9 @@ Layout (bundled examples in aircraft/profiles/):
                             outages_s = [[start, end], ...] (none)
     [nav]                   ground start: alignment_s (>= 30, parked all along, no commands
                             before it); air start: initial_bias_sigma_ug (the filter's initial
-                            accelerometer bias knowledge, 1 sigma, micro-g).
+                            accelerometer bias knowledge, 1 sigma, micro-g); either:
+                            lateral_velocity_sigma_mps (the airframe's sideslip, if not the
+                            filter default).
 
 Bad input raises ProfileError naming the file, the dotted key and what was expected.
 """
@@ -35,10 +37,11 @@ from pathlib import Path
 from bench.autopilot import airframe
 from bench.fdm import aircraft_path
 from bench.units import DEG, FT, KT, UG
+from nav.sensor_spec import grades
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / 'aircraft' / 'profiles'
 DEFAULT_PROFILE = 'c172x-takeoff-pattern'
-GRADES = ('ideal', 'paper', 'tactical')
+GRADES = tuple(grades())          # the datasheets of nav/grades.toml
 MIN_ALIGNMENT_S = 30.0
 MAX_LEVER_ARM_M = 2.0   # further from the CG is likelier a typo than an installation
 
