@@ -128,6 +128,12 @@ def quat_mul(p, q):
 def quat_from_rotvec(theta):
     """Quaternions (..., 4) of rotation vectors (..., 3); series near zero."""
     theta = np.asarray(theta, dtype=float)
+    if theta.ndim == 1:
+        # the filter's feedback case: plain floats beat the array form 5x
+        x, y, z = theta.tolist()
+        a = math.sqrt(x * x + y * y + z * z)
+        s = 0.5 - a * a / 48.0 if a < 1e-4 else math.sin(0.5 * a) / a
+        return np.array([math.cos(0.5 * a), x * s, y * s, z * s])
     a2 = np.sum(theta * theta, -1)
     a = np.sqrt(a2)
     small = a2 < 1e-8
