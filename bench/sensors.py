@@ -103,8 +103,9 @@ def gps_fixes(truth, gps_spec, receiver: GpsReceiver, rng, imu_rate_hz):
     noise = rng.normal(0.0, 1.0, (len(rec), 6))
     out['lat_rad'] = _deg_e7(rec['lat_rad'] + receiver.sigma_lat_rad * noise[:, 0])
     out['lon_rad'] = _deg_e7(rec['lon_rad'] + receiver.sigma_lon_rad * noise[:, 1])
-    out['h_m'] = np.round((rec['h_m'] + receiver.sigma_h_m * noise[:, 2]) * 1e3) / 1e3
-    out['v_n'] = np.round((rec['v_n'] + receiver.sigma_v_mps * noise[:, 3:]) * 1e2) / 1e2
+    # (+ 0.0 turns a rounded -0.0 into +0.0: the integer wire encoding has no signed zero)
+    out['h_m'] = np.round((rec['h_m'] + receiver.sigma_h_m * noise[:, 2]) * 1e3) / 1e3 + 0.0
+    out['v_n'] = np.round((rec['v_n'] + receiver.sigma_v_mps * noise[:, 3:]) * 1e2) / 1e2 + 0.0
     out['sigma_lat_rad'] = receiver.sigma_lat_rad
     out['sigma_lon_rad'] = receiver.sigma_lon_rad
     out['sigma_h_m'] = receiver.sigma_h_m
@@ -117,4 +118,4 @@ def gps_fixes(truth, gps_spec, receiver: GpsReceiver, rng, imu_rate_hz):
 
 def _deg_e7(rad):
     """Round an angle to the 1e-7 degree of the MAVLink integer encoding (rad in, rad out)."""
-    return np.radians(np.round(np.degrees(rad) * 1e7) / 1e7)
+    return np.radians(np.round(np.degrees(rad) * 1e7) / 1e7) + 0.0

@@ -39,7 +39,25 @@ def filter_speed(profile):
              "target >= 30,000")]
 
 
-BENCHMARKS = [truth_and_sensors, filter_speed]
+def montecarlo_runs(profile, runs=20):
+    """gfbench montecarlo's ensemble (truth flown once, runs over the cores), cold cache."""
+    from gfbench.montecarlo import run_ensemble
+    from gfbench.parallel import default_workers
+    from gfbench.pipeline import _TRUTH_CACHE
+    _TRUTH_CACHE.clear()
+    t = time.perf_counter()
+    run_ensemble(profile, range(1, runs + 1))
+    el = time.perf_counter() - t
+    steps = runs * profile.duration_s * profile.imu.rate_hz
+    cores = default_workers()
+    return [(f"montecarlo {runs} runs",
+             f"{el:.1f} s wall for {runs} x {profile.duration_s / 60:.0f} min "
+             f"({el * 600 / profile.duration_s:.1f} s per {runs} x 10 min)",
+             f"a plain numpy GF-INS (5,800 steps/s) on {cores} cores: "
+             f"{steps / 5800 / cores:.0f} s", f"target <= 60 s for {runs} x 10 min")]
+
+
+BENCHMARKS = [truth_and_sensors, filter_speed, montecarlo_runs]
 
 
 def run_all(profile_name=DEFAULT_PROFILE, out=print):

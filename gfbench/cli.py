@@ -1,5 +1,19 @@
-"""`gfbench` command line: thin shells around library code."""
+"""`gfbench` command line: thin shells around library code.
+
+  gfbench profiles                       list the bundled flight profiles
+  gfbench benchmark [--profile P]        speed figures beside their baselines (make bench)
+  gfbench fly PROFILE [--seed N ...]     a whole run: router, nav, recorder, bench; score
+  gfbench router [--listen ENDPOINT]     a zenoh router for runs started by hand
+  gfbench bench PROFILE --seed N --run-id ID    the JSBSim + sensors process (publishes)
+  gfbench nav --run-id ID                the GF-INS process
+  gfbench record --run-id ID --out F.mcap     the recorder process
+  gfbench score LOG.mcap [--json]        accuracy and consistency of a run against its truth
+  gfbench review A.mcap [B.mcap] [-o DIR]       HTML report of a run, or two overlaid
+  gfbench regress [PROFILE ...] [--seed N ...]  every profile against the repo's baseline
+  gfbench montecarlo PROFILE --runs N    N seeds of a profile: ANEES, RMS vs sigma
+"""
 import argparse
+import importlib
 import sys
 
 
@@ -16,19 +30,46 @@ def _cmd_benchmark(args):
     return 0
 
 
-def build_parser():
-    p = argparse.ArgumentParser(prog="gfbench", description=__doc__)
+_PROCESSES = {   # subcommand: (module with add_arguments(parser) and run(args), help)
+    'fly': ('gfbench.fly', 'fly a profile: embedded router, nav, recorder and bench; '
+                           'prints a score summary and the MCAP path'),
+    'router': ('gfbench.router', 'run a zenoh router until interrupted'),
+    'bench': ('bench.publisher', 'simulate a profile and publish its sensor streams'),
+    'nav': ('gfbench.navproc', 'run the GF-INS on a run from the bus, publish its solution'),
+    'record': ('gfbench.recorder', 'record a run from the bus into an MCAP file'),
+    'score': ('gfbench.score', 'score a run log: errors against truth, consistency'),
+    'review': ('gfbench.review', 'HTML report with figures of a run log, or two overlaid'),
+    'regress': ('gfbench.regress', 'every profile and seed against the regression baseline'),
+    'montecarlo': ('gfbench.montecarlo', 'many seeds of one profile: ANEES, RMS against sigma'),
+}
+
+
+def build_parser(command=None):
+    """The parser; only the module of `command` is imported (the others cost each process
+    up to a second of imports, matplotlib and all)."""
+    p = argparse.ArgumentParser(prog="gfbench", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="command", required=True)
     s = sub.add_parser("profiles", help="list the bundled flight profiles")
     s.set_defaults(func=_cmd_profiles)
     s = sub.add_parser("benchmark", help="speed figures beside their baselines (make bench)")
     s.add_argument("--profile", default=None, help="profile name or TOML path (default profile)")
     s.set_defaults(func=_cmd_benchmark)
+    for name, (module_name, help_text) in _PROCESSES.items():
+        s = sub.add_parser(name, help=help_text,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        if name == command:
+            module = importlib.import_module(module_name)
+            s.description = module.__doc__
+            module.add_arguments(s)
+            s.set_defaults(func=module.run)
     return p
 
 
 def main(argv=None):
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = next((a for a in argv if not a.startswith('-')), None)
+    args = build_parser(command).parse_args(argv)
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -1,0 +1,241 @@
+"""The regression baseline file (aircraft/regression-baseline.toml): metrics and tolerances.
+
+    [tolerance.<metric>]          one table per metric, in the order of the report
+    path = "rms.horizontal_m"     where the value is in the score document (gfbench.score)
+    worse = "higher"              higher | lower | away (from target) | true (a flag set)
+    target = 6.0                  worse = "away" only
+    relative = 0.1                a regression is a change for the worse of more than
+    absolute = 0.05               absolute + relative x |baseline| (for "away": of the
+                                  distance from target, relative to the baseline's distance)
+
+    [runs."<profile>".<seed>]     the metrics of one run as the baseline recorded them,
+    grade = "paper"               with the settings it ran with
+    filter = "fixed-wing"
+    rms_horizontal_m = 2.95 ...
+
+Runs are bit-identical for a (profile, seed, grade, filter), so the tolerances are not
+for noise: they say how much of a deliberate change is let through unremarked. A metric
+that becomes non-finite (NaN) counts as regressed. Rewriting the runs (regress
+--update-baseline) keeps the tolerance tables and the runs not re-run as they are.
+"""
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+BASELINE_FILE = Path(__file__).resolve().parent.parent / 'aircraft' / 'regression-baseline.toml'
+WORSE = ('higher', 'lower', 'away', 'true')
+SETTINGS = ('grade', 'filter')
+HEADER = """\
+# gfbench regression baseline: `gfbench regress` compares each (profile, seed) score with
+# the run recorded here; `gfbench regress --update-baseline` rewrites the [runs] after a
+# deliberate change (the [tolerance] tables are kept as they are: edit them by hand).
+# A metric regresses when it changes for the worse by more than absolute + relative x
+# |baseline| (worse = "away": its distance from target grows by more than absolute +
+# relative x the baseline's distance); worse = "true": a flag that becomes true.
+"""
+
+
+class BaselineError(ValueError):
+    """A bad baseline file; the message names the file, the key and what was expected."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    metric: str
+    path: str
+    worse: str
+    relative: float
+    absolute: float
+    target: float | None = None
+
+    def value(self, doc):
+        """The metric in a score document (None when the document has NaN there)."""
+        x = doc
+        for part in self.path.split('.'):
+            if not isinstance(x, dict) or part not in x:
+                raise BaselineError(f"metric {self.metric}: the score document has no "
+                                    f"{self.path!r}")
+            x = x[part]
+        return x
+
+    def allowed(self, base):
+        """How far the metric may move for the worse from this baseline value."""
+        ref = abs(base - self.target) if self.worse == 'away' else abs(base)
+        return self.absolute + self.relative * ref
+
+    def verdict(self, base, new):
+        """'regressed', 'improved' (better by more than the tolerance) or 'ok'."""
+        if self.worse == 'true':
+            return 'regressed' if new and not base else ('improved' if base and not new else 'ok')
+        b, n = _number(base), _number(new)
+        if math.isnan(n) or math.isnan(b):
+            return 'ok' if math.isnan(n) and math.isnan(b) else \
+                ('regressed' if math.isnan(n) else 'improved')
+        if self.worse == 'away':
+            change = abs(n - self.target) - abs(b - self.target)
+        else:
+            change = n - b if self.worse == 'higher' else b - n
+        return 'regressed' if change > self.allowed(b) else \
+            ('improved' if -change > self.allowed(b) else 'ok')
+
+    def explain(self, base, new):
+        if self.worse == 'true':
+            return f"{self.metric}: {base} -> {new} ({self.path} became true)"
+        if self.worse == 'away':
+            how, ref = f'farther from {self.target:.4g} is worse', 'distance'
+        else:
+            how, ref = f'{self.worse} is worse', 'baseline'
+        return (f"{self.metric}: {_show(base)} -> {_show(new)} ({how}; allowed "
+                f"{self.absolute:g} + {self.relative:g} x {ref} = "
+                f"{self.allowed(_number(base)):.3g})")
+
+
+DEFAULT_TOLERANCES = (
+    Tolerance('rms_horizontal_m', 'rms.horizontal_m', 'higher', 0.10, 0.10),
+    Tolerance('rms_down_m', 'rms.down_m', 'higher', 0.10, 0.20),
+    Tolerance('rms_velocity_mps', 'rms.velocity_mps', 'higher', 0.10, 0.01),
+    Tolerance('rms_roll_deg', 'rms.roll_deg', 'higher', 0.10, 0.05),
+    Tolerance('rms_pitch_deg', 'rms.pitch_deg', 'higher', 0.10, 0.05),
+    Tolerance('rms_heading_deg', 'rms.heading_deg', 'higher', 0.10, 0.05),
+    # a consistent filter has mean NIS 6 (chi^2, 6 dof) and 68.3 % of errors within 1 sigma
+    Tolerance('nis_mean', 'nis_mean', 'away', 0.10, 0.30, 6.0),
+    Tolerance('within_1sigma_mean', 'within_1sigma_mean', 'away', 0.10, 0.03,
+              math.erf(1 / math.sqrt(2))),
+    Tolerance('diverged', 'diverged', 'true', 0.0, 0.0),
+)
+
+
+@dataclass(frozen=True)
+class Baseline:
+    path: str
+    tolerances: tuple          # Tolerance, in file order
+    runs: dict                 # (profile, seed) -> {setting or metric: value}
+
+    def metrics_of(self, doc):
+        """The baseline's metrics and settings of a score document."""
+        return {'grade': doc['grade'], 'filter': doc['filter'],
+                **{t.metric: t.value(doc) for t in self.tolerances}}
+
+    def updated(self, entries):
+        """A Baseline with these (profile, seed) -> metrics entries replaced or added."""
+        return Baseline(self.path, self.tolerances, {**self.runs, **entries})
+
+
+def _number(x):
+    return math.nan if x is None else float(x)
+
+
+def _show(x):
+    return 'NaN' if x is None or (isinstance(x, float) and math.isnan(x)) else f"{x:.4g}"
+
+
+# -- reading ---------------------------------------------------------------------------
+def load(path=BASELINE_FILE, missing_ok=False):
+    """The Baseline in a file; an absent file is an error unless missing_ok (then empty,
+    with the default tolerances)."""
+    path = Path(path)
+    if not path.exists():
+        if missing_ok:
+            return Baseline(str(path), DEFAULT_TOLERANCES, {})
+        raise BaselineError(f"{path}: no baseline file; make one with `gfbench regress "
+                            "--update-baseline`")
+    try:
+        data = tomllib.loads(path.read_text(encoding='utf-8'))
+    except tomllib.TOMLDecodeError as e:
+        raise BaselineError(f"{path}: not valid TOML: {e}") from None
+    _keys(path, '', data, {'tolerance', 'runs'})
+    tolerances = tuple(_tolerance(path, name, t)
+                       for name, t in _table(path, 'tolerance', data.get('tolerance')).items())
+    if not tolerances:
+        raise BaselineError(f"{path}: tolerance: expected at least one [tolerance.<metric>] "
+                            "table")
+    runs = {}
+    allowed = set(SETTINGS) | {t.metric for t in tolerances}
+    for profile, seeds in _table(path, 'runs', data.get('runs', {})).items():
+        for seed, entry in _table(path, f'runs.{profile}', seeds).items():
+            where = f'runs.{profile}.{seed}'
+            if not seed.isdigit():
+                raise BaselineError(f"{path}: {where}: the seed must be a non-negative integer")
+            entry = _table(path, where, entry)
+            _keys(path, where, entry, allowed)
+            missing = sorted(allowed - set(entry))
+            if missing:
+                raise BaselineError(f"{path}: {where}: missing {', '.join(missing)}")
+            runs[(profile, int(seed))] = entry
+    return Baseline(str(path), tolerances, runs)
+
+
+def _table(path, where, x):
+    if not isinstance(x, dict):
+        raise BaselineError(f"{path}: {where}: expected a table, got {type(x).__name__}")
+    return x
+
+
+def _keys(path, where, table, allowed):
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise BaselineError(f"{path}: {where + '.' if where else ''}{unknown[0]}: unknown key; "
+                            f"expected one of {', '.join(sorted(allowed))}")
+
+
+def _tolerance(path, name, t):
+    where = f'tolerance.{name}'
+    t = _table(path, where, t)
+    _keys(path, where, t, {'path', 'worse', 'relative', 'absolute', 'target'})
+    if not isinstance(t.get('path'), str) or not t['path']:
+        raise BaselineError(f"{path}: {where}.path: expected the dotted key of the metric in "
+                            "the score document, e.g. \"rms.horizontal_m\"")
+    if t.get('worse') not in WORSE:
+        raise BaselineError(f"{path}: {where}.worse: expected one of {', '.join(WORSE)}, "
+                            f"got {t.get('worse')!r}")
+    numbers = {}
+    for key in ('relative', 'absolute') + (('target',) if t['worse'] == 'away' else ()):
+        x = t.get(key, 0.0 if t['worse'] == 'true' else None)
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) \
+                or (key != 'target' and x < 0):
+            raise BaselineError(f"{path}: {where}.{key}: expected a finite number"
+                                f"{'' if key == 'target' else ' >= 0'}, got {x!r}")
+        numbers[key] = float(x)
+    if 'target' in t and t['worse'] != 'away':
+        raise BaselineError(f"{path}: {where}.target: only worse = \"away\" has a target")
+    return Tolerance(name, t['path'], t['worse'], numbers['relative'], numbers['absolute'],
+                     numbers.get('target'))
+
+
+# -- writing ---------------------------------------------------------------------------
+def save(baseline):
+    """Write the baseline file: header, tolerances, runs sorted by profile and seed."""
+    out = [HEADER]
+    for t in baseline.tolerances:
+        out.append(f"[tolerance.{_key(t.metric)}]")
+        out.append(f"path = {_value(t.path)}")
+        out.append(f"worse = {_value(t.worse)}")
+        if t.target is not None:
+            out.append(f"target = {_value(t.target)}")
+        out += [f"relative = {_value(t.relative)}", f"absolute = {_value(t.absolute)}", '']
+    for (profile, seed) in sorted(baseline.runs):
+        entry = baseline.runs[(profile, seed)]
+        out.append(f"[runs.{_key(profile)}.{seed}]")
+        out += [f"{_key(k)} = {_value(v)}" for k, v in entry.items()]
+        out.append('')
+    Path(baseline.path).write_text('\n'.join(out), encoding='utf-8')
+
+
+def _key(k):
+    bare = k and all(c.isalnum() or c in '-_' for c in k) and k.isascii()
+    return k if bare else json.dumps(k)
+
+
+def _value(v):
+    if isinstance(v, bool):
+        return 'true' if v else 'false'
+    if v is None:
+        return 'nan'            # the score document's None is a NaN metric
+    if isinstance(v, float):
+        return repr(v) if math.isfinite(v) else ('nan' if math.isnan(v) else
+                                                  ('inf' if v > 0 else '-inf'))
+    if isinstance(v, int):
+        return str(v)
+    return json.dumps(str(v))   # a JSON string is a valid TOML basic string

@@ -1,0 +1,186 @@
+"""The zenoh bus: session configuration, a run's key expressions, publisher QoS.
+
+Every run lives under gfbench/<run-id>/, so several runs share one router without crosstalk:
+
+  imu  gps  truth  truth/hil  nav/state  nav/sigma  nav/innovation   MAVLink frames (wire)
+  control                     JSON documents: start and end of the run (control)
+  ack/<role>                  JSON progress of each consumer, for the bench's flow control
+  alive/<role>                liveliness tokens: who is on the run, and who went away
+
+Subscribe to several of a run's keys with ONE subscriber on a wildcard (streams_one_level,
+everything): zenoh keeps the publication order within one subscriber, but not across
+subscribers (measured: separate subscribers on two keys of one publisher saw samples up to
+1000 places out of order; one subscriber on both saw none).
+
+Multicast scouting is always off: sessions find each other only through the endpoints
+given, so tests and parallel runs on one machine never join each other by accident.
+Publishers are reliable with blocking congestion control (zenoh's default, DROP, loses
+samples under bursts); the bench's credits (flow) bound how far ahead it runs.
+"""
+import argparse
+import json
+import re
+import socket
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from .wire import STREAMS
+
+MODES = ('client', 'peer', 'router')
+DEFAULT_ENDPOINT = 'tcp/127.0.0.1:7447'
+_RUN_ID = re.compile(r'[A-Za-z0-9][A-Za-z0-9_.-]{0,99}')
+
+
+class BusError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    """How a process joins the bus: its zenoh mode and endpoints."""
+    mode: str = 'client'
+    connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
+    listen: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise BusError(f"bus mode {self.mode!r}: expected one of {', '.join(MODES)}")
+        if self.mode == 'client' and not self.connect:
+            raise BusError("a client needs at least one endpoint to connect to (e.g. "
+                           f"{DEFAULT_ENDPOINT})")
+        if self.mode == 'router' and not self.listen:
+            raise BusError(f"a router needs at least one endpoint to listen on (e.g. "
+                           f"{DEFAULT_ENDPOINT})")
+
+    def zenoh_config(self):
+        c = zenoh.Config()
+        c.insert_json5('mode', json.dumps(self.mode))
+        c.insert_json5('scouting/multicast/enabled', 'false')
+        c.insert_json5('connect/endpoints', json.dumps(list(self.connect)))
+        c.insert_json5('listen/endpoints', json.dumps(list(self.listen)))
+        return c
+
+
+def open_session(cfg: BusConfig):
+    try:
+        return zenoh.open(cfg.zenoh_config())
+    except zenoh.ZError as e:
+        where = ', '.join(cfg.connect or cfg.listen)
+        raise BusError(f"cannot join the zenoh bus as a {cfg.mode} ({where}): {e}") from None
+
+
+def free_local_endpoint():
+    """A loopback TCP endpoint on a port that is free now (for an embedded router)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(('127.0.0.1', 0))
+        return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
+
+
+def router_config(listen):
+    return BusConfig(mode='router', connect=(), listen=tuple(listen))
+
+
+def check_run_id(run_id):
+    if not isinstance(run_id, str) or not _RUN_ID.fullmatch(run_id):
+        raise BusError(f"run id {run_id!r}: expected 1-100 characters from A-Z a-z 0-9 _ . -, "
+                       "starting with a letter or digit (it becomes a key expression chunk)")
+    return run_id
+
+
+@dataclass(frozen=True)
+class RunKeys:
+    run_id: str
+
+    def __post_init__(self):
+        check_run_id(self.run_id)
+
+    @property
+    def prefix(self):
+        return f'gfbench/{self.run_id}'
+
+    def stream(self, name):
+        if name not in STREAMS:
+            raise BusError(f"unknown stream {name!r}; expected one of {', '.join(STREAMS)}")
+        return f'{self.prefix}/{name}'
+
+    @property
+    def streams_one_level(self):
+        """imu, gps, truth and control: the run's one-chunk keys."""
+        return f'{self.prefix}/*'
+
+    @property
+    def everything(self):
+        return f'{self.prefix}/**'
+
+    @property
+    def control(self):
+        return f'{self.prefix}/control'
+
+    def ack(self, role='*'):
+        return f'{self.prefix}/ack/{role}'
+
+    def alive(self, role='*'):
+        return f'{self.prefix}/alive/{role}'
+
+    def topic(self, key):
+        """The key relative to the run prefix ('imu', 'ack/nav', ...): MCAP topic names."""
+        key = str(key)
+        if not key.startswith(self.prefix + '/'):
+            raise BusError(f"key {key!r} is not under {self.prefix}/")
+        return key[len(self.prefix) + 1:]
+
+
+class Inbox:
+    """One subscriber whose samples wait in zenoh's own FIFO until get() takes them.
+
+    No Python callback runs on zenoh's threads, so a busy consumer's main thread does not
+    trade the GIL with them for every sample. The FIFO is bounded; when it is full, zenoh
+    holds further samples back, which the reliable blocking publishers turn into
+    backpressure (the credits keep it from filling in the first place)."""
+
+    IDLE_S = 2e-4           # polling interval while the FIFO is empty
+
+    def __init__(self, session, key, capacity=100_000):
+        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._try = self._sub.try_recv
+
+    def get(self, timeout):
+        """(key, payload) of the next sample, or None after timeout seconds without one."""
+        sample = self._try()
+        if sample is None:
+            deadline = time.monotonic() + timeout
+            while sample is None and time.monotonic() < deadline:
+                time.sleep(self.IDLE_S)
+                sample = self._try()
+            if sample is None:
+                return None
+        return str(sample.key_expr), sample.payload.to_bytes()
+
+
+def declare_publisher(session, key):
+    return session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK,
+                                     reliability=zenoh.Reliability.RELIABLE)
+
+
+def add_bus_arguments(parser):
+    g = parser.add_argument_group('bus')
+    g.add_argument('--connect', action='append', metavar='ENDPOINT',
+                   help=f'zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})')
+    g.add_argument('--mode', choices=('client', 'peer'), default='client',
+                   help='zenoh session mode (default client: through a router)')
+    g.add_argument('--run-id', required=True, type=run_id_argument,
+                   help='the run: keys live under gfbench/<run-id>/')
+
+
+def bus_config(args):
+    return BusConfig(mode=args.mode, connect=tuple(args.connect or (DEFAULT_ENDPOINT,)))
+
+
+def run_id_argument(text):
+    """check_run_id for argparse's type=."""
+    try:
+        return check_run_id(text)
+    except BusError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None

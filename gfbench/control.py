@@ -1,0 +1,180 @@
+"""Control documents: a run's metadata, its start and its end, as JSON on gfbench/<run>/control.
+
+Why documents and not MAVLink telemetry: what a run *is* (the profile's full TOML text, the
+seed, sensor grade, filter mode, package versions, the GPS receiver sigmas, an air start's
+initial state and 18x18 P0) is sent once, is larger than any 255-byte frame, and has no
+MAVLink message; as JSON it stays readable on the bus, in the MCAP and in Foxglove, and
+Python floats survive it exactly (json writes repr, which round-trips). Telemetry, the
+stream of samples, stays MAVLink (wire).
+
+Documents (all carry type, role, run_id and the sim time t_s):
+  start  bench   the run's metadata; consumers subscribe before it is sent (flow)
+  end    bench   published counts per stream: receivers compare with what arrived
+  end    nav     the nav summary, its published counts and its bus diagnostics
+  error  any     a process's last words before it exits on an error
+"""
+import json
+import math
+import platform
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+
+import numpy as np
+
+from bench.profile import load_profile
+from nav.mechanisation import NavState
+from nav.runner import AirStart, GroundStart
+
+from .wire import GpsContext
+
+GPS_SIGMAS = ('sigma_lat_rad', 'sigma_lon_rad', 'sigma_h_m', 'sigma_v_mps')
+PACKAGES = ('gfbench', 'jsbsim', 'numpy', 'numba', 'pymavlink', 'eclipse-zenoh', 'mcap')
+
+
+class ControlError(ValueError):
+    """A control document, or a run's options that go into one, is not valid."""
+
+
+def encode(doc):
+    """JSON bytes; non-finite floats become null (JSON has no NaN)."""
+    try:
+        return json.dumps(doc, allow_nan=False).encode()
+    except ValueError:
+        return json.dumps(_finite(doc), allow_nan=False).encode()
+
+
+def _finite(x):
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    return x
+
+
+def decode(payload):
+    try:
+        doc = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ControlError(f"not a JSON document: {e}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get('type'), str) \
+            or not isinstance(doc.get('role'), str):
+        raise ControlError("expected a JSON object with string 'type' and 'role'")
+    return doc
+
+
+def versions():
+    out = {'python': platform.python_version()}
+    for name in PACKAGES:
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    out['gfbench_commit'] = _git_commit()
+    return out
+
+
+def _git_commit():
+    """HEAD of the source tree (with '+dirty' for local changes), or None outside git."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=root, capture_output=True,
+                              text=True, timeout=5)
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'],
+                               cwd=root, capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ('+dirty' if dirty.stdout.strip() else '')
+
+
+def start_document(run_id, run, mode, truth_every, window, consumers):
+    """The start document of a SensorRun (gfbench.pipeline.simulate) about to be published."""
+    profile, fixes = run.profile, run.gps
+    if len(fixes) and any(len(np.unique(fixes[name])) > 1 for name in GPS_SIGMAS):
+        raise ControlError("the GPS fixes have varying receiver sigmas; the start document "
+                           "carries one set")
+    return {
+        'type': 'start', 'role': 'bench', 'run_id': run_id, 't_s': float(run.truth['t_s'][0]),
+        'profile_name': profile.name, 'profile_text': profile.text, 'seed': run.seed,
+        'grade': run.grade, 'filter': mode,
+        'imu_rate_hz': profile.imu.rate_hz, 'n_sensors': run.array.size,
+        'imu_samples': len(run.imu), 'gps_fixes': len(fixes), 'truth_every': truth_every,
+        'gps': {'latency_s': profile.gps.latency_s,
+                **{name: float(fixes[name][0]) if len(fixes) else None for name in GPS_SIGMAS}},
+        'air_start': _air_start_doc(run.start) if isinstance(run.start, AirStart) else None,
+        'window': window, 'consumers': list(consumers), 'versions': versions(),
+    }
+
+
+def end_document(role, run_id, t_s, published, **extra):
+    return {'type': 'end', 'role': role, 'run_id': run_id, 't_s': t_s,
+            'published': published, **extra}
+
+
+def error_document(role, run_id, message):
+    return {'type': 'error', 'role': role, 'run_id': run_id, 't_s': None, 'message': message}
+
+
+def _air_start_doc(start):
+    s = start.state
+    return {'state': {'t_s': s.t_s, 'lat': s.lat, 'lon': s.lon, 'h': s.h,
+                      'v_n': np.asarray(s.v_n).tolist(), 'q_nb': np.asarray(s.q_nb).tolist(),
+                      'omega_ib_b': np.asarray(s.omega_ib_b).tolist(),
+                      'b': np.asarray(s.b).tolist()},
+            'P0': np.asarray(start.P0).tolist()}
+
+
+@dataclass(frozen=True)
+class RunStart:
+    """A start document, read back: what a consumer needs to process the run."""
+    doc: dict
+    profile: object         # bench.profile.Profile, parsed from the document's text
+
+    @classmethod
+    def from_document(cls, doc):
+        if doc.get('type') != 'start':
+            raise ControlError(f"expected a start document, got type {doc.get('type')!r}")
+        missing = [k for k in ('run_id', 'profile_name', 'profile_text', 'seed', 'grade',
+                               'filter', 'imu_rate_hz', 'imu_samples', 'gps', 'window',
+                               'consumers', 'truth_every') if k not in doc]
+        if missing:
+            raise ControlError(f"start document lacks {', '.join(missing)}")
+        return cls(doc, profile_from_text(doc['profile_text'], doc['profile_name']))
+
+    @property
+    def gps_context(self):
+        return gps_context(self.doc)
+
+    @property
+    def nav_start(self):
+        """GroundStart or AirStart, as gfbench.pipeline.simulate made it."""
+        a = self.doc['air_start']
+        if a is None:
+            return GroundStart(self.profile.initial.heading_rad)
+        s = a['state']
+        state = NavState(s['t_s'], s['lat'], s['lon'], s['h'], np.array(s['v_n']),
+                         np.array(s['q_nb']), np.array(s['omega_ib_b']), np.array(s['b']))
+        return AirStart(state, np.array(a['P0']))
+
+
+def gps_context(start_doc):
+    """What decoding the run's HIL_GPS frames needs (wire.gps_fix), from its start document."""
+    g = start_doc['gps']
+    return GpsContext(start_doc['imu_rate_hz'], g['latency_s'], *(g[name] for name in GPS_SIGMAS))
+
+
+def profile_from_text(text, name):
+    """A Profile from its TOML text. bench.profile reads files only, and checks that the
+    name matches the file name, so the text goes through a temporary <name>.toml."""
+    if not isinstance(name, str) or not name or Path(name).name != name:
+        raise ControlError(f"profile name {name!r}: expected a plain file stem")
+    with tempfile.TemporaryDirectory(prefix='gfbench-profile-') as tmp:
+        path = Path(tmp) / f'{name}.toml'
+        path.write_text(text, encoding='utf-8')
+        return load_profile(path)

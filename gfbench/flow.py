@@ -1,0 +1,172 @@
+"""Lockstep flow control: who is on a run, and how far each consumer has got.
+
+Presence follows the liveliness tokens gfbench/<run>/alive/<role>: a process declares its
+token once its subscribers are in place, so a token seen means "ready to receive", and
+its disappearance (the session closed, or the process died and its link dropped) means
+"gone".
+
+Credits: each consumer acks on gfbench/<run>/ack/<role> how many IMU samples it has
+consumed, and finally that it is done with the run; the bench publishes sample k only
+while k - min(acks) < window, and leaves only once every consumer is done. With reliable,
+blocking publishers nothing is lost, and the credits keep every queue on the way bounded
+(about window samples per stream) however slow the slowest consumer is. The result never
+depends on timing: only the order of samples matters, and that is fixed (wire, navproc).
+"""
+import json
+import threading
+import time
+
+import zenoh
+
+from .bus import declare_publisher
+
+DEFAULT_WINDOW = 2000           # IMU samples: 20 s of flight at 100 Hz
+ACK_EVERY = 250                 # a consumer acks at least this often (samples)
+EXIT_PEER_LOST = 3              # exit status of a process whose peer left the run
+LEAVE_GRACE_S = 1.0             # a consumer's last ack may trail its token's removal
+
+
+class PeerLost(RuntimeError):
+    """A process this one depends on left the run."""
+
+    def __init__(self, role, what):
+        super().__init__(f"the {role} process left the run ({what})")
+        self.role = role
+
+
+class Presence:
+    """The roles whose liveliness tokens are present on a run, and those that left."""
+
+    def __init__(self, session, keys, on_change=None):
+        self._cond = threading.Condition()
+        self.present, self.left = set(), set()
+        self._on_change = on_change
+        self._sub = session.liveliness().declare_subscriber(keys.alive('*'), self._on_token,
+                                                            history=True)
+
+    def _on_token(self, sample):
+        role = str(sample.key_expr).rsplit('/', 1)[-1]
+        with self._cond:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.present.add(role)
+            else:
+                self.present.discard(role)
+                self.left.add(role)
+            self._cond.notify_all()
+        if self._on_change:
+            self._on_change(role, sample.kind == zenoh.SampleKind.PUT)
+
+    def wait_for(self, roles, log=None):
+        """Block until every role is present (saying once, to log, who is awaited); raise
+        PeerLost if one leaves meanwhile."""
+        with self._cond:
+            while True:
+                self.check(roles)
+                missing = sorted(set(roles) - self.present)
+                if not missing:
+                    return
+                if log:
+                    log(f"waiting for {', '.join(missing)} to join the run")
+                    log = None
+                self._cond.wait()
+
+    def check(self, roles):
+        """Raise PeerLost if any of roles has left."""
+        gone = sorted(self.left & set(roles))
+        if gone:
+            raise PeerLost(gone[0], "its liveliness token went away")
+
+    def undeclare(self):
+        self._sub.undeclare()
+
+
+class Credits:
+    """Bench side: blocks publishing until every consumer is within a window of the bench."""
+
+    def __init__(self, session, keys, consumers, window=DEFAULT_WINDOW):
+        if window < 1:
+            raise ValueError(f"flow-control window {window}: expected >= 1 sample")
+        self.consumers, self.window = tuple(consumers), window
+        self.acked = {role: 0 for role in self.consumers}
+        self.done = set()
+        self._left_at = {}
+        self._cond = threading.Condition()
+        self.presence = Presence(session, keys, lambda role, here: self._wake())
+        self._sub = session.declare_subscriber(keys.ack('*'), self._on_ack)
+
+    def _on_ack(self, sample):
+        role = str(sample.key_expr).rsplit('/', 1)[-1]
+        if role not in self.acked:
+            return
+        try:
+            ack = parse_ack(sample.payload.to_bytes())
+        except ValueError:
+            return                  # not an ack: ignored, the next good one counts
+        with self._cond:
+            self.acked[role] = max(self.acked[role], ack['imu'])
+            if ack['done']:
+                self.done.add(role)
+            self._cond.notify_all()
+
+    def _wake(self):
+        with self._cond:
+            self._cond.notify_all()
+
+    def wait_for_consumers(self, log=None):
+        self.presence.wait_for(self.consumers, log)
+
+    def wait(self, k):
+        """Return once sample k may be published."""
+        self._wait_until(lambda: k - min(self.acked.values(), default=k) < self.window)
+
+    def wait_done(self):
+        """Return once every consumer is done with the run (so it has all it will get)."""
+        self._wait_until(lambda: self.done.issuperset(self.consumers))
+
+    def _wait_until(self, ok):
+        if ok():
+            return
+        with self._cond:
+            while not ok():
+                self._check_left()
+                self._cond.wait(0.5)
+
+    def _check_left(self):
+        """PeerLost for a consumer gone without being done. Its final ack and its token's
+        removal travel separately, so one that just left gets LEAVE_GRACE_S for the ack."""
+        now = time.monotonic()
+        for role in sorted((self.presence.left & set(self.consumers)) - self.done):
+            if now - self._left_at.setdefault(role, now) > LEAVE_GRACE_S:
+                raise PeerLost(role, "its liveliness token went away before it was done")
+
+    def close(self):
+        self._sub.undeclare()
+        self.presence.undeclare()
+
+
+def parse_ack(payload):
+    """An ack document {'imu': samples consumed, 't_s': sim time, 'done': bool}."""
+    try:
+        doc = json.loads(payload)
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise ValueError(f"not a JSON ack: {e}") from None
+    if not isinstance(doc, dict) or type(doc.get('imu')) is not int \
+            or not isinstance(doc.get('done'), bool):
+        raise ValueError("expected a JSON ack {'imu': <int>, 't_s': <number>, 'done': <bool>}")
+    return doc
+
+
+class Acker:
+    """Consumer side: publishes its progress at least every ACK_EVERY samples."""
+
+    def __init__(self, session, keys, role, every=ACK_EVERY):
+        self._pub = declare_publisher(session, keys.ack(role))
+        self.every, self._last = every, 0
+
+    def progress(self, n, t_s):
+        if n - self._last >= self.every:
+            self.send(n, t_s)
+
+    def send(self, n, t_s, done=False):
+        self._pub.put(json.dumps({'imu': n, 't_s': t_s, 'done': done}).encode())
+        self._last = n

@@ -1,0 +1,370 @@
+"""`gfbench fly PROFILE`: one whole run, each part in its own OS process.
+
+Starts a zenoh router inside this process (or uses --connect ENDPOINT), then the nav, the
+recorder and the bench as child processes on a fresh run id, shows their progress, waits
+for the end of the run, and prints the score (gfbench.score) and the MCAP path.
+
+Supervision: the children's exit statuses are polled, and their liveliness tokens
+watched (one that leaves the bus but keeps running counts as failed), so a dead process
+ends the run within a fraction of a second: the others are stopped (the recorder
+finishes its file on SIGTERM), and the message names the process and why it failed;
+the partial MCAP is kept. Children run in their own sessions (a terminal's Ctrl-C
+reaches only this process, which then stops them in order) and hold a lifeline to it
+(proc): if this process dies, however it dies, they end too.
+"""
+import argparse
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.profile import DEFAULT_PROFILE, GRADES, load_profile
+from bench.publisher import DEFAULT_TRUTH_RATE_HZ, truth_every
+from nav.config import MODES
+
+from . import control, score
+from .bus import (BusConfig, BusError, RunKeys, check_run_id, free_local_endpoint,
+                  open_session, router_config, run_id_argument)
+from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
+from .clierrors import guarded
+from .mavdialect import ensure_generated
+from .mcaplog import LogError, read_run
+from .proc import EXIT_FAILED, EXIT_INTERRUPTED
+
+# role -> its process module, run as `python -m` (not through gfbench.cli, which would
+# make each child pay for the imports of gfbench's other commands)
+PROCESS_MODULES = {'nav': 'gfbench.navproc', 'record': 'gfbench.recorder',
+                   'bench': 'bench.publisher'}
+ROLES = ('nav', 'record', 'bench')      # start order: consumers first, they must be ready
+POLL_S = 0.1
+LEFT_GRACE_S = 2.0      # a process whose token is gone may take this long to exit by itself
+STOP_GRACE_S = 10.0     # after SIGTERM, before SIGKILL (the recorder finishes its file)
+TAIL_LINES = 20
+INTERRUPTED = "interrupted"
+PROJECT_ROOT = Path(__file__).resolve().parent.parent
+
+
+@dataclass(frozen=True)
+class FlyOptions:
+    profile: str = DEFAULT_PROFILE      # a bundled name or a .toml path
+    seed: int = 1
+    grade: str | None = None            # None: the profile's
+    mode: str | None = None             # filter mode; None: nav/defaults.toml's
+    out: Path | None = None             # None: logs/<run-id>.mcap
+    connect: tuple[str, ...] = ()       # router endpoints; empty: an embedded router
+    run_id: str | None = None           # None: made from the profile, seed and a random tag
+    truth_rate_hz: float = DEFAULT_TRUTH_RATE_HZ
+    window: int = DEFAULT_WINDOW
+    verbose: bool = False               # echo the children's stderr
+    progress: bool | None = None        # None: a bar on a terminal, plain lines otherwise
+
+
+@dataclass(frozen=True)
+class FlyResult:
+    run_id: str
+    mcap: Path
+    failure: str | None                 # None: the run completed
+    wall_s: float
+    pids: dict                          # role -> pid of the child processes
+    runlog: object = None               # mcaplog.RunLog of a completed run
+
+    @property
+    def ok(self):
+        return self.failure is None
+
+
+def make_run_id(profile_name, seed):
+    return check_run_id(f"{profile_name}-s{seed}-{time.strftime('%Y%m%dT%H%M%S')}-"
+                        f"{secrets.token_hex(2)}")
+
+
+def fly(opts: FlyOptions, err=sys.stderr):
+    """Fly one run in child processes; a FlyResult, whether it completed or failed."""
+    t0 = time.perf_counter()
+    profile = load_profile(opts.profile)
+    truth_every(profile, opts.truth_rate_hz)        # bad options fail here, not in a child
+    ensure_generated()      # once here, not raced by three children
+    run_id = opts.run_id or make_run_id(profile.name, opts.seed)
+    keys = RunKeys(run_id)
+    mcap = Path(opts.out or Path('logs') / f'{run_id}.mcap')
+    mcap.parent.mkdir(parents=True, exist_ok=True)
+    endpoints = opts.connect or (free_local_endpoint(),)
+    router = None if opts.connect else open_session(router_config(endpoints))
+    children = []
+    try:
+        with open_session(BusConfig(connect=endpoints)) as session:
+            watch = _Watch(session, keys, _Progress(err, opts), opts.verbose)
+            for role in ROLES:
+                children.append(_Child(role, _command(role, profile, opts, keys, endpoints,
+                                                      mcap), watch))
+                watch.progress.line(f"{role} started (pid {children[-1].pid})")
+            try:
+                failure = watch.supervise(children)
+            except KeyboardInterrupt:
+                failure = INTERRUPTED
+            watch.progress.close()
+    finally:
+        _stop(children)
+        if router is not None:
+            router.close()
+    pids = {c.role: c.pid for c in children}
+    wall = time.perf_counter() - t0
+    if failure:
+        return FlyResult(run_id, mcap, failure, wall, pids)
+    try:
+        runlog = read_run(mcap)
+    except LogError as e:
+        return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids)
+    return FlyResult(run_id, mcap, None, wall, pids, runlog)
+
+
+def _command(role, profile, opts, keys, endpoints, mcap):
+    args = [sys.executable, '-m', PROCESS_MODULES[role], '--run-id', keys.run_id, '--lifeline']
+    for e in endpoints:
+        args += ['--connect', e]
+    if role == 'record':
+        args += ['--out', str(mcap)]
+    elif role == 'bench':
+        args += [profile.path, '--seed', str(opts.seed), '--truth-rate', repr(opts.truth_rate_hz),
+                 '--window', str(opts.window)]
+        args += ['--grade', opts.grade] if opts.grade else []
+        args += ['--filter', opts.mode] if opts.mode else []
+    return args
+
+
+class _Child:
+    """A child process, its stderr kept (its last lines name the cause of a failure)."""
+
+    def __init__(self, role, args, watch):
+        self.role, self.tail = role, deque(maxlen=TAIL_LINES)
+        env = dict(os.environ)
+        env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(PROJECT_ROOT),
+                                                          env.get('PYTHONPATH')]))
+        # stdin is the lifeline (proc.start_lifeline); own session: Ctrl-C reaches fly only
+        self.popen = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
+                                      stderr=subprocess.PIPE, env=env, start_new_session=True)
+        self.pid = self.popen.pid
+        self._reader = threading.Thread(target=self._read, args=(watch,), daemon=True,
+                                        name=f'{role}-stderr')
+        self._reader.start()
+
+    def _read(self, watch):
+        for raw in self.popen.stderr:
+            line = raw.decode(errors='replace').rstrip()
+            self.tail.append(line)
+            if watch.verbose:
+                watch.progress.line(line)
+
+    def exit_status(self):
+        return self.popen.poll()
+
+    def why(self):
+        code = self.popen.returncode
+        if code is None:
+            return "is still running"
+        if code < 0:
+            return f"was killed by {signal.Signals(-code).name}"
+        self._reader.join(1.0)          # its last words may still be in the pipe
+        last = next((ln for ln in reversed(self.tail) if ln.strip()), None)
+        return f"exited with status {code}" + (f": {last}" if last else "")
+
+
+class _Watch:
+    """This process's view of the run: presence, progress, and the children's fate."""
+
+    def __init__(self, session, keys, progress, verbose):
+        self.progress, self.verbose = progress, verbose
+        self.total = None
+        self.presence = Presence(session, keys)
+        self._subs = [session.declare_subscriber(keys.control, self._on_control),
+                      session.declare_subscriber(keys.ack('nav'), self._on_ack)]
+
+    def _on_control(self, sample):
+        try:
+            doc = control.decode(sample.payload.to_bytes())
+        except control.ControlError:
+            return
+        if doc['type'] == 'start':
+            self.total = doc.get('imu_samples')
+
+    def _on_ack(self, sample):
+        try:
+            ack = parse_ack(sample.payload.to_bytes())
+        except ValueError:
+            return
+        if self.total:
+            self.progress.update(ack['imu'], self.total, ack.get('t_s'))
+
+    def supervise(self, children):
+        """Wait for every child to exit; the failure message, or None."""
+        left_at = {}
+        while True:
+            statuses = {c.role: c.exit_status() for c in children}
+            if any(s not in (None, 0) for s in statuses.values()):
+                time.sleep(0.3)         # let a failure's consequences show before judging
+                return _blame(children)
+            if all(s == 0 for s in statuses.values()):
+                return None
+            now = time.monotonic()
+            for c in children:
+                if c.role in self.presence.left and statuses[c.role] is None:
+                    left_at.setdefault(c.role, now)
+                    if now - left_at[c.role] > LEFT_GRACE_S:
+                        return (f"{c.role} process (pid {c.pid}) left the bus (its liveliness "
+                                f"token went away) but did not exit")
+            time.sleep(POLL_S)
+
+
+def _blame(children):
+    """Name the failed processes, the root causes first: a process that exited because a
+    peer left (flow.EXIT_PEER_LOST) is a consequence, not a cause."""
+    failed = [c for c in children if c.exit_status() not in (None, 0)]
+    causes = [c for c in failed if c.exit_status() != EXIT_PEER_LOST] or failed
+    text = '; '.join(f"{c.role} process (pid {c.pid}) {c.why()}" for c in causes)
+    others = [c for c in failed if c not in causes]
+    if others:
+        text += '; then ' + ', '.join(f"{c.role} ({c.why()})" for c in others)
+    return text
+
+
+def _stop(children):
+    """SIGTERM whatever still runs, SIGKILL it if it will not end."""
+    running = [c for c in children if c.exit_status() is None]
+    for c in running:
+        c.popen.terminate()
+    deadline = time.monotonic() + STOP_GRACE_S
+    for c in running:
+        try:
+            c.popen.wait(max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            c.popen.kill()
+            c.popen.wait()
+    for c in children:
+        c.popen.stdin.close()
+
+
+class _Progress:
+    """A bar on a terminal, a plain line every 10 % otherwise (on stderr: stdout is the
+    summary's, or the JSON document's)."""
+
+    def __init__(self, err, opts):
+        self.err = err
+        self.bar = err.isatty() if opts.progress is None else opts.progress
+        self.bar = self.bar and not opts.verbose
+        self._lock = threading.Lock()
+        self._last_tenth = -1
+        self._shown = False
+
+    def update(self, n, total, t_s):
+        frac = min(n / total, 1.0)
+        with self._lock:
+            if self.bar:
+                width = 40
+                fill = int(frac * width)
+                sim = f"  t = {t_s:7.1f} s" if isinstance(t_s, (int, float)) else ''
+                self.err.write(f"\r[{'#' * fill}{'.' * (width - fill)}] {frac:4.0%}{sim}")
+                self.err.flush()
+                self._shown = True
+            elif int(frac * 10) > self._last_tenth:
+                self._last_tenth = int(frac * 10)
+                self.err.write(f"progress: {frac:.0%} ({n} of {total} IMU samples)\n")
+                self.err.flush()
+
+    def line(self, text):
+        with self._lock:
+            if self._shown:
+                self.err.write('\r\033[K')
+            self.err.write(text + '\n')
+            self.err.flush()
+
+    def close(self):
+        with self._lock:
+            if self._shown:
+                self.err.write('\n')
+                self.err.flush()
+                self._shown = False
+
+
+# -- the command ---------------------------------------------------------------------------
+def add_arguments(p):
+    p.add_argument('profile', nargs='?', default=DEFAULT_PROFILE,
+                   help=f'a bundled profile name or a .toml path (default {DEFAULT_PROFILE})')
+    p.add_argument('--seed', type=int, default=1, help='random seed of the sensors (default 1)')
+    p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
+    p.add_argument('--filter', choices=MODES, dest='filter_mode',
+                   help='filter mode (default: nav/defaults.toml)')
+    p.add_argument('--out', type=Path, metavar='FILE.mcap',
+                   help='the MCAP to write (default logs/<run-id>.mcap)')
+    p.add_argument('--connect', action='append', metavar='ENDPOINT',
+                   help='use this zenoh router instead of an embedded one (repeatable)')
+    p.add_argument('--run-id', type=run_id_argument, help='the run id (default: made up)')
+    p.add_argument('--truth-rate', type=float, default=DEFAULT_TRUTH_RATE_HZ, metavar='HZ',
+                   help=f'truth publication rate (default {DEFAULT_TRUTH_RATE_HZ:g} Hz)')
+    p.add_argument('--window', type=int, default=DEFAULT_WINDOW, metavar='SAMPLES',
+                   help=f'flow-control window in IMU samples (default {DEFAULT_WINDOW})')
+    p.add_argument('--json', action='store_true', help='print the score document as JSON')
+    p.add_argument('--verbose', action='store_true', help="show the processes' own messages")
+
+
+def run(args):
+    opts = FlyOptions(args.profile, args.seed, args.grade, args.filter_mode, args.out,
+                      tuple(args.connect or ()), args.run_id, args.truth_rate, args.window,
+                      args.verbose)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return guarded('fly', lambda: _report(fly(opts), args.json))
+    except BusError as e:
+        print(f"gfbench fly: error: {e}", file=sys.stderr)
+        return EXIT_FAILED
+
+
+def _report(result, as_json):
+    if not result.ok:
+        print(f"gfbench fly: run {result.run_id} failed: {result.failure}", file=sys.stderr)
+        if result.mcap.exists():
+            print(f"partial MCAP kept: {result.mcap}", file=sys.stderr)
+        return EXIT_INTERRUPTED if result.failure == INTERRUPTED else EXIT_FAILED
+    doc = score.score(result.runlog)
+    if as_json:
+        print(json.dumps(doc, indent=2))
+    else:
+        print(score.format_text(doc))
+        for line in bus_lines(result.runlog.messages):
+            print(line)
+        print(f"\nflown in {result.wall_s:.1f} s; MCAP: {result.mcap}")
+    return 0
+
+
+def bus_lines(messages):
+    """Sequence checks on the bus, as the recorder and the nav saw them."""
+    def streams(rows, names):
+        return ', '.join(f"{n} {rows[n]['received']} ({rows[n]['lost']} lost, "
+                         f"{'?' if rows[n]['reordered'] is None else rows[n]['reordered']} "
+                         "reordered)" for n in names if n in rows)
+    lines = [f"recorder received: {streams(messages['streams'], messages['streams'])}"]
+    nav = messages['nav']
+    if nav:
+        lines.append(f"nav received: {streams(nav['streams'], ('imu', 'gps'))}; "
+                     f"{nav['malformed_total']} malformed samples skipped")
+    return lines
+
+
+def _interrupt(signum, frame):
+    raise KeyboardInterrupt
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog='gfbench fly', description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,39 @@
+"""The bus's cost: `gfbench fly` wall time beside bare JSBSim stepping of the same profile at
+the same rate, measured in one go (target from the issue: fly <= 2x bare JSBSim).
+
+measure() returns the figures; fly_wall_time(profile) gives them as rows in the form
+gfbench.benchmarks' BENCHMARKS use.
+"""
+import io
+import tempfile
+from pathlib import Path
+
+from bench.truth import bare_stepping_s
+
+from .fly import FlyOptions, fly
+
+TARGET_RATIO = 2.0
+
+
+def measure(profile, seed=1):
+    """{'fly_s', 'bare_jsbsim_s', 'ratio', 'messages', 'messages_per_s', ...} of one fly
+    of the profile (a bench.profile.Profile) next to bare stepping of it."""
+    bare = bare_stepping_s(profile)
+    with tempfile.TemporaryDirectory(prefix='gfbench-flybench-') as tmp:
+        result = fly(FlyOptions(profile.path, seed, out=Path(tmp) / 'run.mcap', progress=False),
+                     err=io.StringIO())
+    if not result.ok:
+        raise RuntimeError(f"fly {profile.name} seed {seed} failed: {result.failure}")
+    n = result.runlog.messages['published']
+    return {'profile': profile.name, 'seed': seed, 'fly_s': result.wall_s,
+            'bare_jsbsim_s': bare, 'ratio': result.wall_s / bare, 'target_ratio': TARGET_RATIO,
+            'messages': n, 'messages_per_s': n / result.wall_s,
+            'imu_samples': result.runlog.imu_count}
+
+
+def fly_wall_time(profile):
+    m = measure(profile)
+    return [("gfbench fly (bus, 4 processes)",
+             f"{m['fly_s']:.1f} s, {m['messages_per_s']:,.0f} msg/s",
+             f"bare JSBSim {m['bare_jsbsim_s']:.1f} s", f"ratio {m['ratio']:.1f}, target <= "
+             f"{TARGET_RATIO:g}")]

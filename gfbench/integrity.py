@@ -1,0 +1,90 @@
+"""What arrived on the bus: malformed samples by kind, and per-stream sequence checks.
+
+A receiver counts every sample that is not exactly one well-formed frame of the stream's
+message (wire.MalformedFrame), logs the first few, and skips them. Sequence numbers reveal
+the rest: a gap is a loss (until the missing number turns up late, which makes it a
+reordering), a number below the next expected one is a reordering. At the end, the
+publishers' counts (their end documents) settle the losses.
+"""
+from collections import Counter
+
+from .wire import MALFORMED_KINDS
+
+LOG_FIRST = 20              # malformed samples logged one by one; after that only counted
+
+
+class SeqTracker:
+    """Sequence numbers of one stream, 32-bit or 8-bit (a MAVLink header seq) unwrapped."""
+
+    def __init__(self, bits=32):
+        self.modulus = 1 << bits
+        self.next = 0               # one past the highest index seen
+        self.received = 0
+        self.reordered = 0
+
+    def observe(self, seq):
+        """(absolute index, late): late when a higher index has already been seen."""
+        if self.modulus == 1 << 32:
+            index = seq
+        else:
+            # nearest index to the next expected one with this residue
+            d = (seq - self.next) % self.modulus
+            index = self.next + (d if d < self.modulus // 2 else d - self.modulus)
+        self.received += 1
+        late = index < self.next
+        if late:
+            self.reordered += 1
+        else:
+            self.next = index + 1
+        return index, late
+
+    @property
+    def missing(self):
+        return max(self.next - self.received, 0)
+
+
+class BusHealth:
+    def __init__(self, log):
+        self.log = log
+        self.malformed = Counter()
+        self.malformed_by_stream = Counter()
+        self.seq = {}
+
+    def bad(self, stream, err):
+        """Count (and, for the first few, log) a malformed sample on stream."""
+        self.malformed[err.kind] += 1
+        self.malformed_by_stream[stream] += 1
+        n = sum(self.malformed.values())
+        if n <= LOG_FIRST:
+            self.log(f"skipped a malformed sample on {stream}: {err}")
+            if n == LOG_FIRST:
+                self.log("further malformed samples are counted, not logged")
+
+    def observe(self, stream, seq, bits=32):
+        """(absolute index, late) of a sequence number received on stream."""
+        tracker = self.seq.get(stream)
+        if tracker is None:
+            tracker = self.seq[stream] = SeqTracker(bits)
+        return tracker.observe(seq)
+
+    def received(self, stream):
+        tracker = self.seq.get(stream)
+        return tracker.received if tracker else 0
+
+    def summary(self, published=None):
+        """Per-stream counts; with the publishers' counts, lost = published - received."""
+        published = published or {}
+        streams = {}
+        for name in sorted(set(self.seq) | set(published)):
+            t = self.seq.get(name) or SeqTracker()
+            row = {'received': t.received, 'reordered': t.reordered}
+            if name in published:
+                row['published'] = published[name]
+                row['lost'] = max(published[name] - t.received, 0)
+            else:
+                row['lost'] = t.missing
+            streams[name] = row
+        return {'streams': streams,
+                'malformed': {kind: self.malformed[kind] for kind in MALFORMED_KINDS},
+                'malformed_by_stream': dict(self.malformed_by_stream),
+                'malformed_total': sum(self.malformed.values())}

@@ -1,0 +1,105 @@
+"""The gfbench MAVLink 2 dialect: dialect/gfbench.xml, generated with pymavlink's mavgen at
+first use and cached as a Python module in gfbench/_dialect/.
+
+The cache file name carries a hash of the XML and of the pymavlink version, so editing the
+dialect or upgrading pymavlink regenerates it. Generation writes to a temporary file and
+renames it into place: the bench, nav and recorder processes may all start at once and
+race to generate; each rename is atomic and every writer produces the same module.
+The module is large (2 MB of source), and compiling it costs each process about 0.4 s,
+so its bytecode is cached beside it too, whether or not Python writes bytecode itself
+(PYTHONDONTWRITEBYTECODE).
+"""
+import contextlib
+import hashlib
+import importlib.util
+import io
+import os
+import py_compile
+import re
+import shutil
+import sys
+import tempfile
+from functools import cache
+from importlib.machinery import SourcelessFileLoader
+from importlib.metadata import version
+from pathlib import Path
+
+import pymavlink
+
+XML = Path(__file__).resolve().parent / 'dialect' / 'gfbench.xml'
+CACHE_DIR = Path(__file__).resolve().parent / '_dialect'
+# common.xml and the files it includes ship with pymavlink
+MAVLINK_DEFINITIONS = Path(pymavlink.__file__).resolve().parent / 'dialects' / 'v20'
+
+
+class DialectError(RuntimeError):
+    pass
+
+
+def ensure_generated():
+    """The cached bytecode of the dialect module, generated and compiled if need be."""
+    xml = XML.read_bytes()
+    tag = hashlib.sha256(xml + version('pymavlink').encode()).hexdigest()[:12]
+    path = CACHE_DIR / f'gfbench_{tag}.py'
+    if not path.is_file():
+        _generate(path)
+    pyc = path.with_name(f'{path.stem}.{sys.implementation.cache_tag}.pyc')
+    if not pyc.is_file():
+        _compile(path, pyc)
+    return pyc
+
+
+@cache
+def dialect():
+    """The generated module (its MAVLink class, message classes and MAVLINK_MSG_ID_*)."""
+    pyc = ensure_generated()
+    name = f'gfbench._dialect.{pyc.name.split(".")[0]}'
+    spec = importlib.util.spec_from_loader(name, SourcelessFileLoader(name, str(pyc)))
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def _generate(path):
+    from pymavlink.generator import mavgen
+    try:
+        CACHE_DIR.mkdir(exist_ok=True)
+    except OSError as e:
+        raise DialectError(f"{CACHE_DIR}: cannot create the dialect cache: {e.strerror}") from None
+    with tempfile.TemporaryDirectory(dir=CACHE_DIR) as tmp:
+        # mavgen resolves <include> relative to the XML's folder: gather the tree there
+        for name in _include_tree(XML):
+            shutil.copy(MAVLINK_DEFINITIONS / name if name != XML.name else XML, tmp)
+        out = Path(tmp) / path.name
+        log = io.StringIO()
+        with contextlib.redirect_stdout(log):      # mavgen narrates every step on stdout
+            ok = mavgen.mavgen(mavgen.Opts(str(out), wire_protocol='2.0', language='Python3',
+                                           validate=True), [str(Path(tmp) / XML.name)])
+        if not ok or not out.is_file():
+            raise DialectError(f"{XML}: mavgen failed to generate the dialect:\n{log.getvalue()}")
+        os.replace(out, path)
+    for stale in CACHE_DIR.glob('gfbench_*'):
+        if not stale.name.startswith(path.stem):
+            stale.unlink(missing_ok=True)
+
+
+def _compile(path, pyc):
+    tmp = pyc.with_name(f'{pyc.name}.{os.getpid()}.tmp')
+    py_compile.compile(str(path), cfile=str(tmp), doraise=True)
+    os.replace(tmp, pyc)
+
+
+def _include_tree(xml_path):
+    """File names of xml_path and everything it includes, transitively."""
+    names, todo = [], [xml_path.name]
+    while todo:
+        name = todo.pop()
+        if name in names:
+            continue
+        names.append(name)
+        source = xml_path if name == xml_path.name else MAVLINK_DEFINITIONS / name
+        if not source.is_file():
+            raise DialectError(f"{xml_path}: included {name} not found in {MAVLINK_DEFINITIONS}")
+        todo += re.findall(r'<include>\s*([^<\s]+)\s*</include>', source.read_text(encoding='utf-8'))
+    return names

@@ -1,0 +1,272 @@
+"""`gfbench montecarlo PROFILE --runs N [-o DIR]`: N seeds of one profile, as an ensemble.
+
+The profile's JSBSim truth is flown once, here, before the worker processes fork (they
+inherit gfbench.pipeline.truth_of's cache); each worker simulates the sensors of a seed,
+runs the filter and returns its score and error track (gfbench.tracks). Over the ensemble:
+  ANEES(t)   mean over runs of each block's diagonal NEES at each nav sample, against the
+             chi^2 95 % bounds of a mean of n independent chi^2(dof): chi^2(n dof)/n
+  RMS(t)     per channel, the RMS over runs of the error beside the RMS of the filter's
+             sigma (sqrt of the mean variance): a consistent filter has them equal
+  divergence how many runs diverged (gfbench.score's rules)
+The report (DIR/index.html with PNGs, DIR/montecarlo.json) is built with review's pieces.
+"""
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from bench.profile import GRADES, DEFAULT_PROFILE, load_profile
+from nav.config import MODES
+from nav.stats import chi2_ppf
+
+from . import plots
+from .clierrors import UsageError, guarded
+from .htmlreport import Report
+from .offline import run_offline
+from .parallel import default_workers, run_all
+from .pipeline import truth_of
+from .score import NEES_BLOCKS, fmt, jsonable, score, settle_time
+from .tracks import SIGMA_GROUPS, match, nav_track
+
+ANEES_BLOCKS = SIGMA_GROUPS
+FIGURE_GROUPS = (('position', 'position error'), ('velocity', 'velocity error'),
+                 ('attitude', 'attitude error eps'), ('omega', 'body-rate error'))
+
+
+@dataclass(frozen=True)
+class Job:
+    profile: object
+    seed: int
+    grade: str | None
+    mode: str | None
+    settle_s: float | None
+
+
+@dataclass(frozen=True)
+class Member:
+    """One run of the ensemble: its score and error track, or why it failed."""
+    seed: int
+    doc: dict | None
+    track: object | None        # tracks.Track
+    settle_s: float | None
+    error: str | None
+
+
+def run_member(job):
+    try:
+        log = run_offline(job.profile, job.seed, job.grade, job.mode)
+        nav = nav_track(log)
+        return Member(job.seed, score(log, job.settle_s), nav.track,
+                      settle_time(nav, job.settle_s)[0], None)
+    except Exception as e:      # a failed run is counted and named, the ensemble goes on
+        return Member(job.seed, None, None, None, f"{type(e).__name__}: {e}")
+
+
+@dataclass(frozen=True)
+class Ensemble:
+    profile: object
+    members: tuple              # Member per seed
+    t_s: np.ndarray             # the time grid (the first good run's nav samples)
+    error: np.ndarray           # (runs, T, channels), NaN where a run has no sample
+    sigma: np.ndarray
+    channels: tuple
+    settle_s: float
+
+    @property
+    def good(self):
+        return [m for m in self.members if m.track is not None]
+
+    def nees(self, block):
+        """(runs, T) diagonal NEES of a block."""
+        cols = [i for i, c in enumerate(self.channels) if c.group == block]
+        return np.sum((self.error[:, :, cols] / self.sigma[:, :, cols]) ** 2, axis=2)
+
+    def anees(self, block):
+        """(ANEES (T,), its lower and upper chi^2 95 % bounds (T,)) over the finite runs."""
+        x = self.nees(block)
+        finite = np.isfinite(x)
+        n = finite.sum(0)
+        mean = np.where(n > 0, np.where(finite, x, 0).sum(0) / np.maximum(n, 1), np.nan)
+        dof = 3 * len(NEES_BLOCKS[block])
+        bounds = {k: anees_bounds(k, dof) for k in np.unique(n[n > 0])}
+        lo = np.array([bounds[k][0] if k else np.nan for k in n])
+        hi = np.array([bounds[k][1] if k else np.nan for k in n])
+        return mean, lo, hi
+
+    def rms(self):
+        """(RMS over runs of the error, RMS of the filter sigma), each (T, channels)."""
+        return _rms_over_runs(self.error), _rms_over_runs(self.sigma)
+
+
+def _rms_over_runs(x):
+    """sqrt of the mean square over axis 0 of the finite values; NaN where there are none."""
+    finite = np.isfinite(x)
+    n = finite.sum(0)
+    total = np.where(finite, x * x, 0.0).sum(0)
+    return np.where(n > 0, np.sqrt(total / np.maximum(n, 1)), np.nan)
+
+
+def anees_bounds(runs, dof):
+    """95 % bounds of the mean of `runs` independent chi^2(dof): chi^2(runs dof) / runs."""
+    return chi2_ppf(0.025, runs * dof) / runs, chi2_ppf(0.975, runs * dof) / runs
+
+
+def run_ensemble(profile, seeds, grade=None, mode=None, settle_s=None, workers=None):
+    truth_of(profile)           # flown once, before the fork: every worker inherits it
+    jobs = [Job(profile, s, grade, mode, settle_s) for s in seeds]
+    members = run_all(run_member, jobs, workers or default_workers(), 'montecarlo',
+                      describe=lambda j: f"seed {j.seed}")
+    good = [m for m in members if m.track is not None]
+    if not good:
+        raise UsageError(f"montecarlo {profile.name}: every run failed, e.g. seed "
+                         f"{members[0].seed}: {members[0].error}")
+    grid = good[0].track.t_s
+    rate = profile.imu.rate_hz
+    shape = (len(good), len(grid), len(good[0].track.channels))
+    error, sigma = np.full(shape, np.nan), np.full(shape, np.nan)
+    for r, m in enumerate(good):
+        i, found = match(grid, m.track.t_s, rate)
+        error[r, found], sigma[r, found] = m.track.error[i[found]], m.track.sigma[i[found]]
+    return Ensemble(profile, tuple(members), grid, error, sigma, good[0].track.channels,
+                    max(m.settle_s for m in good))
+
+
+def summary(ens):
+    """The ensemble's figures as a JSON-ready document."""
+    settled = ens.t_s >= ens.settle_s
+    err_rms, sig_rms = ens.rms()
+    good = ens.good
+    doc = {'profile': ens.profile.name, 'runs': len(ens.members), 'completed': len(good),
+           'failed': [{'seed': m.seed, 'error': m.error} for m in ens.members if m.error],
+           'diverged': sum(bool(m.doc['diverged']) for m in good),
+           'diverged_seeds': [m.seed for m in good if m.doc['diverged']],
+           'settle_s': ens.settle_s, 'nees_kind': 'diagonal', 'anees': {}, 'channels': {},
+           'seeds': [{'seed': m.seed, 'rms_horizontal_m': m.doc['rms']['horizontal_m'],
+                      'rms_heading_deg': m.doc['rms']['heading_deg'],
+                      'nis_mean': m.doc['nis_mean'], 'nees_mean': m.doc['nees_mean'],
+                      'within_1sigma_mean': m.doc['within_1sigma_mean'],
+                      'diverged': m.doc['diverged']} for m in good]}
+    for block in ANEES_BLOCKS:
+        mean, lo, hi = ens.anees(block)
+        m, l, h = mean[settled], lo[settled], hi[settled]
+        doc['anees'][block] = {'dof': 3 * len(NEES_BLOCKS[block]),
+                               'time_mean': float(np.nanmean(m)),
+                               'inside_band95': float(np.mean((m >= l) & (m <= h))),
+                               'above_band95': float(np.mean(~(m <= h)))}
+    for i, c in enumerate(ens.channels):
+        if c.group in SIGMA_GROUPS:
+            e = float(np.sqrt(np.nanmean(err_rms[settled, i] ** 2))) * c.scale
+            s = float(np.sqrt(np.nanmean(sig_rms[settled, i] ** 2))) * c.scale
+            doc['channels'][c.key] = {'rms_error': e, 'rms_sigma': s, 'ratio': e / s}
+    return jsonable(doc)
+
+
+def summary_lines(doc):
+    lines = [f"{doc['profile']}: {doc['completed']} of {doc['runs']} runs completed, "
+             f"{doc['diverged']} diverged {doc['diverged_seeds'] or ''}".rstrip()]
+    lines += [f"failed seed {f['seed']}: {f['error']}" for f in doc['failed']]
+    for block, a in doc['anees'].items():
+        lines.append(f"ANEES {block} ({a['dof']} dof, diagonal): time mean {fmt(a['time_mean'])}, "
+                     f"{fmt(a['inside_band95'], '.1%')} of settled samples inside the chi^2 "
+                     f"95 % bounds, {fmt(a['above_band95'], '.1%')} above")
+    return lines
+
+
+# -- figures and report --------------------------------------------------------------------
+def anees_figure(ens):
+    fig, axes = plots.grid(len(ANEES_BLOCKS), 1, f"ANEES over {len(ens.good)} runs (diagonal "
+                           "NEES) with its chi^2 95 % bounds", row_height=2.3)
+    for r, block in enumerate(ANEES_BLOCKS):
+        ax = axes[r][0]
+        mean, lo, hi = ens.anees(block)
+        ax.semilogy(ens.t_s, mean, '-', lw=0.7, color=plots.RUN_COLORS[0], label='ANEES')
+        ax.fill_between(ens.t_s, lo, hi, color=plots.BAND_COLOR, alpha=0.25, lw=0,
+                        label='95 % bounds')
+        dof = 3 * len(NEES_BLOCKS[block])
+        ax.axhline(dof, color=plots.BAND_COLOR, lw=0.8, label=f'{dof} (dof)')
+        plots.fit_log_ylim(ax, [(ens.t_s, mean), (ens.t_s, lo), (ens.t_s, hi)], ens.settle_s)
+        plots.decorate(ax, 'ANEES', block, 't (s)' if r == len(ANEES_BLOCKS) - 1 else None,
+                       ens.settle_s)
+    return fig
+
+
+def rms_figure(ens, group, what):
+    cols = [i for i, c in enumerate(ens.channels) if c.group == group]
+    err_rms, sig_rms = ens.rms()
+    fig, axes = plots.grid(len(cols), 1, f"{what}: RMS over {len(ens.good)} runs against the "
+                           "RMS of the filter's 1σ", row_height=2.3)
+    for r, i in enumerate(cols):
+        c, ax = ens.channels[i], axes[r][0]
+        ax.plot(ens.t_s, err_rms[:, i] * c.scale, '-', lw=0.7, color=plots.RUN_COLORS[0],
+                label='RMS error')
+        ax.plot(ens.t_s, sig_rms[:, i] * c.scale, '-', lw=0.8, color=plots.RUN_COLORS[1],
+                label='RMS of the filter σ')
+        plots.fit_ylim(ax, [(ens.t_s, err_rms[:, i] * c.scale),
+                            (ens.t_s, sig_rms[:, i] * c.scale)], ens.settle_s)
+        ax.set_ylim(bottom=0)
+        plots.decorate(ax, f"{c.label} ({c.unit})", c.label,
+                       't (s)' if r == len(cols) - 1 else None, ens.settle_s)
+    return fig
+
+
+def write_report(ens, doc, out_dir):
+    report = Report(out_dir, f"gfbench montecarlo: {doc['profile']}, {doc['runs']} runs")
+    report.lines(summary_lines(doc))
+    report.heading('channels (settled window): RMS error over runs and time vs RMS sigma')
+    report.table(('channel', 'RMS error', 'RMS sigma', 'ratio'),
+                 [(k, fmt(c['rms_error']), fmt(c['rms_sigma']), fmt(c['ratio'], '.2f'))
+                  for k, c in doc['channels'].items()])
+    report.heading('seeds')
+    keys = ('seed', 'rms_horizontal_m', 'rms_heading_deg', 'nis_mean', 'nees_mean',
+            'within_1sigma_mean', 'diverged')
+    report.table(keys, [[fmt(s[k]) if isinstance(s[k], float) else s[k] for k in keys]
+                        for s in doc['seeds']])
+    report.heading('figures')
+    report.figure(anees_figure(ens), 'anees', 'ANEES per nav sample, log scale fitted to the '
+                  'settled window (the parked alignment before it has near-zero velocity and '
+                  'rate errors); dotted line: start of the settled window (the latest of the '
+                  'runs).')
+    for group, what in FIGURE_GROUPS:
+        report.figure(rms_figure(ens, group, what), f"rms-{group}",
+                      'Blue: RMS of the error over the runs; orange: RMS of the filter sigma.')
+    (Path(out_dir) / 'montecarlo.json').write_text(json.dumps(doc, indent=2), encoding='utf-8')
+    return report.write()
+
+
+# -- command line -------------------------------------------------------------------------
+def add_arguments(p):
+    p.add_argument('profile', nargs='?', default=DEFAULT_PROFILE,
+                   help='bundled profile name or .toml path (default %(default)s)')
+    p.add_argument('--runs', type=int, required=True, metavar='N', help='number of seeds')
+    p.add_argument('--first-seed', type=int, default=1, metavar='S',
+                   help='seeds S .. S+N-1 (default 1)')
+    p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
+    p.add_argument('--filter', choices=MODES, dest='filter_mode',
+                   help='filter mode (default: nav/defaults.toml)')
+    p.add_argument('--settle-s', type=float, metavar='S',
+                   help='start of the settled window (default: see gfbench score)')
+    p.add_argument('-o', '--out', type=Path, metavar='DIR',
+                   help='report folder (default montecarlo-<profile>-<N>)')
+    p.add_argument('--workers', type=int, default=default_workers(), metavar='N',
+                   help='parallel processes (default: the usable cores, %(default)s)')
+    p.add_argument('--json', action='store_true', help='print the summary as JSON')
+
+
+def run(args):
+    def body():
+        if args.runs < 1:
+            raise UsageError(f"--runs {args.runs}: expected at least 1 run")
+        profile = load_profile(args.profile)
+        t0 = time.perf_counter()
+        ens = run_ensemble(profile, range(args.first_seed, args.first_seed + args.runs),
+                           args.grade, args.filter_mode, args.settle_s, args.workers)
+        wall = time.perf_counter() - t0
+        doc = summary(ens)
+        doc['wall_s'] = wall
+        out = write_report(ens, doc, args.out or Path(f"montecarlo-{profile.name}-{args.runs}"))
+        print(json.dumps(doc, indent=2) if args.json else
+              '\n'.join(summary_lines(doc) + [f"{wall:.1f} s for {args.runs} runs; report {out}"]))
+        return 0
+    return guarded('montecarlo', body)

@@ -1,0 +1,243 @@
+"""The nav process: nav.runner.NavRunner fed from the bus, its solution published back.
+
+Order: the nav applies exactly the sequence gfbench.pipeline.stream() defines, whatever
+order zenoh delivers the keys in. Each GF_IMU carries gps_before, the number of fixes the
+bench published before it; an IMU sample is held until fixes 0 .. gps_before-1 have been
+applied (fixes are numbered by their stream's sequence). So the nav output equals the
+offline navigate() bit for bit. A fix that never comes (lost) cannot stall the run: held
+samples make the bench wait for credits, so when nothing at all has arrived for STALL_S
+the missing fix is not on its way; the oldest sample then goes ahead without it, and the
+fix counts as lost (or late, if it turns up after all). The same happens at the end.
+
+Malformed samples are counted and skipped (integrity); IMU samples that arrive after a
+later one are dropped and counted as reordered (the filter integrates in sample order).
+NavFeed is that logic alone, with no bus: tests drive it with payloads in any order.
+"""
+import argparse
+import sys
+from collections import deque
+
+from bench.sensors import imu_array
+from nav.runner import NavRunner
+
+from . import control
+from .bus import Inbox, declare_publisher
+from .flow import Acker, Presence
+from .integrity import BusHealth
+from .pipeline import nav_config
+from .proc import add_process_arguments, run_process, stderr_log
+from .wire import (FrameDecoder, Link, MalformedFrame, gps_fix, imu_sample, innovation_message,
+                   message_id, nav_messages)
+
+ROLE = 'nav'
+NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
+QUIET_S = 1.0       # after the bench's end document: how long to wait for stragglers
+STALL_S = 2.0       # nothing arriving while samples are held: their missing fix is lost
+
+
+class NavFeed:
+    """One run's nav: payloads in (handle), nav messages out (publish(stream, msg)),
+    progress out (ack(n_samples, t_s))."""
+
+    def __init__(self, publish, ack, log):
+        self.publish, self.ack, self.log = publish, ack, log
+        self.health = BusHealth(log)
+        self.decoder = FrameDecoder()
+        self.ids = {'imu': message_id('GF_IMU'), 'gps': message_id('HIL_GPS')}
+        self.start = None
+        self.early = []             # data that overtook the start document
+        self.runner = None
+        self.held = deque()         # IMU samples waiting for their fixes
+        self.fixes = {}             # fix index -> GPS_DTYPE record, not yet applied
+        self.next_fix = 0           # fixes below this index have been applied or given up
+        self.consumed = 0           # IMU samples fed to the runner
+        self.t_s = None
+        self.published = dict.fromkeys(NAV_STREAMS, 0)
+        self.bench_end = None
+
+    @property
+    def ending(self):
+        return self.bench_end is not None
+
+    # -- arrival ---------------------------------------------------------------------------
+    def handle(self, name, payload):
+        if name == 'control':
+            self._document(payload)
+        elif self.runner is None:
+            self.early.append((name, payload))
+        else:
+            self._data(name, payload)
+
+    def _document(self, payload):
+        try:
+            doc = control.decode(payload)
+        except control.ControlError as e:
+            self.health.bad('control', MalformedFrame('garbage', str(e)))
+            return
+        if doc['type'] == 'start' and self.start is None:
+            self._begin(control.RunStart.from_document(doc))
+        elif doc['type'] == 'end' and doc['role'] == 'bench':
+            self.bench_end = doc
+            self._release()
+
+    def _begin(self, start):
+        self.start, d = start, start.doc
+        profile = start.profile
+        cfg = nav_config(profile, d['grade'], d['filter'])
+        self.runner = NavRunner(cfg, imu_array(profile.imu), profile.imu.rate_hz, start.nav_start)
+        self.gps_context = start.gps_context
+        self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {d['grade']} "
+                 f"sensors, {cfg.mode} filter, {d['imu_samples']} IMU samples")
+        early, self.early = self.early, []
+        for name, payload in early:
+            self._data(name, payload)
+
+    def _data(self, name, payload):
+        try:
+            msg = self.decoder.decode(payload, self.ids[name])
+        except MalformedFrame as e:
+            self.health.bad(name, e)
+            return
+        if name == 'imu':
+            sample = imu_sample(msg)
+            if self.health.observe('imu', sample.seq)[1]:
+                self.log(f"IMU sample {sample.seq} arrived after later ones: dropped")
+                return
+            self.held.append(sample)
+        else:
+            index = self.health.observe('gps', msg.get_seq(), bits=8)[0]
+            if index < self.next_fix:
+                self.log(f"GPS fix {index} arrived after the samples that needed it: dropped")
+                return
+            self.fixes[index] = gps_fix(msg, self.gps_context)
+        self._release()
+
+    # -- feeding the runner ----------------------------------------------------------------
+    def give_up(self):
+        """Nothing is arriving: the oldest held sample goes ahead without its missing fixes."""
+        if self.held:
+            self._release(force=True)
+
+    def _release(self, force=False):
+        runner = self.runner
+        while self.held:
+            sample = self.held[0]
+            waiting = any(i not in self.fixes for i in range(self.next_fix, sample.gps_before))
+            if waiting and not (force or self.ending):
+                return
+            force = False
+            for i in range(self.next_fix, sample.gps_before):
+                fix = self.fixes.pop(i, None)
+                if fix is not None:
+                    runner.on_gps(fix)
+                else:
+                    self.log(f"IMU sample {sample.seq} goes ahead without GPS fix {i} "
+                             f"({len(self.held)} samples held)")
+            self.next_fix = max(self.next_fix, sample.gps_before)
+            runner.on_imu(sample.t_s, sample.A)
+            self.held.popleft()
+            self.consumed += 1
+            self.t_s = sample.t_s
+            self._publish_new()
+            self.ack(self.consumed, self.t_s)
+
+    def _publish_new(self):
+        f = self.runner.filter
+        if f is None:
+            return
+        n = self.published
+        while n['nav/state'] < len(f.states):
+            seq = n['nav/state']
+            for name, msg in zip(('nav/state', 'nav/sigma'), nav_messages(seq, f.states[seq])):
+                self.publish(name, msg)
+                n[name] += 1
+        while n['nav/innovation'] < len(f.innovations):
+            seq = n['nav/innovation']
+            self.publish('nav/innovation', innovation_message(seq, f.innovations[seq]))
+            n['nav/innovation'] += 1
+
+    # -- the end ---------------------------------------------------------------------------
+    def done(self):
+        """Every IMU sample the bench published has arrived and been fed."""
+        return (self.ending and not self.held
+                and self.health.received('imu') >= self.bench_end['published']['imu'])
+
+    def finish(self):
+        """Feed whatever is still held; the nav's end document."""
+        if self.runner is None:
+            raise control.ControlError("the run ended before its start document arrived")
+        if self.bench_end is None:
+            raise control.ControlError("the bench left before its end document arrived")
+        self._release()
+        return control.end_document(ROLE, self.start.doc['run_id'], self.t_s,
+                                    dict(self.published), summary=self.runner.results()[2],
+                                    consumed=self.consumed,
+                                    bus=self.health.summary(self.bench_end['published']))
+
+
+class NavNode:
+    """NavFeed on a zenoh session: subscribe, announce, run, publish the end document."""
+
+    def __init__(self, session, keys, log=stderr_log(ROLE)):
+        self.keys, self.log = keys, log
+        # one subscriber for all of them: zenoh keeps one subscriber's samples in publish
+        # order, not those of several (bus)
+        self._names = {keys.stream('imu'): 'imu', keys.stream('gps'): 'gps',
+                       keys.control: 'control'}
+        self._inbox = Inbox(session, keys.streams_one_level)
+        self._pubs = {name: declare_publisher(session, keys.stream(name)) for name in NAV_STREAMS}
+        self._links = {name: Link() for name in NAV_STREAMS}
+        self._control = declare_publisher(session, keys.control)
+        self._acker = Acker(session, keys, ROLE)
+        self._presence = Presence(session, keys)
+        # last: a token seen means the subscribers above are in place (flow.Presence)
+        self._token = session.liveliness().declare_token(keys.alive(ROLE))
+
+    def _publish(self, name, msg):
+        self._pubs[name].put(self._links[name].frame(msg))
+
+    def run(self):
+        """Process one run from its start document to its end; returns the nav end document."""
+        feed = NavFeed(self._publish, self._acker.progress, self.log)
+        names, idle = self._names, 0.0
+        while not feed.done():
+            item = self._inbox.get(QUIET_S)
+            if item is None:
+                if feed.ending:
+                    break           # the bench has ended and nothing more is coming
+                self._presence.check(('bench',))
+                idle += QUIET_S
+                if idle >= STALL_S:
+                    feed.give_up()
+                continue
+            idle = 0.0
+            key, payload = item
+            name = names.get(key)
+            if name:                # the run's other one-level keys (truth) are not ours
+                feed.handle(name, payload)
+        doc = feed.finish()
+        self._control.put(control.encode(doc))
+        self._acker.send(feed.consumed, feed.t_s, done=True)
+        return doc
+
+
+def add_arguments(p):
+    add_process_arguments(p)
+
+
+def run(args):
+    def body(session, keys, log):
+        doc = NavNode(session, keys, log).run()
+        log(f"done: {doc['consumed']} IMU samples, {doc['summary'].get('fixes', 0)} fixes, "
+            f"{doc['bus']['malformed_total']} malformed samples skipped")
+    return run_process(ROLE, args, body)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog='gfbench nav', description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,85 @@
+"""What every bus process shell shares: logging, exit statuses, the parent lifeline.
+
+A failing process says why on stderr and, while it still can, in an error document on
+the run's control key, so the recorder logs it and `fly` can name it. Exit statuses:
+0 done, 1 failed, flow.EXIT_PEER_LOST a process it depends on left, 130 interrupted.
+With --lifeline (what `fly` passes) a process ends when its stdin closes, i.e. when the
+parent that started it is gone however it died: no orphans keep a run half alive.
+"""
+import os
+import signal
+import sys
+import threading
+import traceback
+
+from . import control
+from .bus import (BusError, RunKeys, add_bus_arguments, bus_config, declare_publisher,
+                  open_session)
+from .flow import EXIT_PEER_LOST, PeerLost
+
+EXIT_FAILED = 1
+EXIT_INTERRUPTED = 130
+
+
+def stderr_log(role):
+    def log(message):
+        print(f"{role}: {message}", file=sys.stderr, flush=True)
+    return log
+
+
+def add_process_arguments(parser):
+    """What run_process reads: the bus options and --lifeline."""
+    add_bus_arguments(parser)
+    parser.add_argument('--lifeline', action='store_true',
+                        help='end when stdin closes (set by the parent that starts this process)')
+
+
+def start_lifeline():
+    """SIGTERM this process once stdin reaches end of file (the parent went away)."""
+    fd = sys.stdin.fileno()
+
+    def watch():
+        # os.read, not sys.stdin: a daemon thread blocked inside a buffered reader makes
+        # the interpreter abort at exit
+        while os.read(fd, 65536):
+            pass
+        os.kill(os.getpid(), signal.SIGTERM)
+    threading.Thread(target=watch, name='lifeline', daemon=True).start()
+
+
+def run_process(role, args, body):
+    """Join the bus as args say (bus.add_bus_arguments), run body(session, keys, log) and
+    turn its outcome into an exit status, reporting failures."""
+    log = stderr_log(role)
+    if args.lifeline:
+        start_lifeline()
+    keys = RunKeys(args.run_id)
+    try:
+        session = open_session(bus_config(args))
+    except BusError as e:
+        log(f"error: {e}")
+        return EXIT_FAILED
+    try:
+        body(session, keys, log)
+        return 0
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+    except PeerLost as e:
+        _report(session, keys, role, str(e), log)
+        return EXIT_PEER_LOST
+    except Exception as e:      # the process's last word: whatever it was, say it and exit
+        _report(session, keys, role, f"{type(e).__name__}: {e}", log)
+        if os.environ.get('GFBENCH_TRACEBACK'):
+            traceback.print_exc()
+        return EXIT_FAILED
+    finally:
+        session.close()
+
+
+def _report(session, keys, role, message, log):
+    log(f"error: {message}")
+    try:
+        declare_publisher(session, keys.control).put(
+            control.encode(control.error_document(role, keys.run_id, message)))
+    except Exception as e:       # the bus may be what failed; stderr already has the message
+        log(f"(could not publish the error document: {e})")

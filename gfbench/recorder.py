@@ -1,0 +1,233 @@
+"""The recorder process: everything a run puts on the bus, into one MCAP file (mcaplog).
+
+It joins like a consumer (its token says its subscribers are ready; it acks the IMU
+samples it has written, so the bench never outruns the log), decodes every frame with
+the same parser as the nav (counting what is malformed), adds the LocationFix tracks, and
+finishes the file when the run is over: the bench has ended, every other consumer has
+ended or left, and what they said they published has arrived (or nothing more came for
+QUIET_S). SIGINT/SIGTERM finish the file early.
+"""
+import argparse
+import math
+import signal
+import sys
+import threading
+from pathlib import Path
+
+from . import control
+from .bus import Inbox
+from .flow import Acker, Presence, parse_ack
+from .integrity import BusHealth
+from .mcaplog import LogWriter, sigma_enu_m
+from .proc import add_process_arguments, run_process, stderr_log
+from .wire import STREAMS, FrameDecoder, MalformedFrame, message_id
+
+ROLE = 'record'
+QUIET_S = 1.0
+POLL_S = 0.2            # how often a waiting recorder looks at its stop flag
+
+
+class Recording:
+    """One run's log: bus samples in (handle(topic, payload)), MCAP records out (a
+    mcaplog.LogWriter), progress out (ack(n, t_s, done)); left() gives the roles whose
+    processes have left the bus. No bus in here: tests drive it directly."""
+
+    def __init__(self, out, ack, log, left=frozenset):
+        self.out, self.ack, self.log, self.left = out, ack, log, left
+        self.health = BusHealth(log)
+        self.decoder = FrameDecoder()
+        self.ids = {name: message_id(msg) for name, msg in STREAMS.items()}
+        self.start = None
+        self.ends = {}
+        self.t_s = None             # the latest sim time seen: the log time of what has none
+        self.last_state = None
+        self.imu = 0
+        self.done_sent = False
+        self.problems = []
+
+    def problem(self, text):
+        self.problems.append(text)
+        self.log(text)
+
+    def handle(self, topic, payload):
+        if topic in self.ids:
+            self._frame(topic, payload)
+        elif topic == 'control' or topic.startswith('ack/'):
+            self._document(topic, payload)
+        else:
+            err = MalformedFrame('unexpected', f"a sample on {topic}, which is no stream of a run")
+            self.health.bad(topic, err)
+            self.out.malformed(topic, err, payload, self.t_s)
+
+    def _frame(self, topic, payload):
+        try:
+            msg = self.decoder.decode(payload, self.ids[topic])
+        except MalformedFrame as e:
+            self.health.bad(topic, e)
+            self.out.malformed(topic, e, payload, self.t_s)
+            return
+        seq = getattr(msg, 'seq', None)
+        if seq is None:             # HIL messages: the stream's MAVLink header seq
+            seq = self.health.observe(topic, msg.get_seq(), bits=8)[0]
+        else:
+            self.health.observe(topic, seq)
+        t_s = msg.t_s if hasattr(msg, 't_s') else msg.time_usec * 1e-6
+        self.t_s = t_s
+        self.out.frame(topic, msg, t_s, seq)
+        self._track(topic, msg, t_s)
+        if topic == 'imu':
+            self.imu += 1
+            self.ack(self.imu, t_s, False)
+            self._maybe_done()
+
+    def _track(self, topic, msg, t_s):
+        """The LocationFix tracks (Foxglove's map)."""
+        if topic == 'truth':
+            self.out.location('truth/fix', t_s, msg.lat_rad, msg.lon_rad, msg.h_m)
+        elif topic == 'gps' and self.start is not None:
+            g = self.start['gps']
+            lat, lon, h = math.radians(msg.lat / 1e7), math.radians(msg.lon / 1e7), msg.alt / 1e3
+            sigma = (sigma_enu_m(lat, h, g['sigma_lat_rad'], g['sigma_lon_rad'], g['sigma_h_m'])
+                     if g['sigma_lat_rad'] is not None else None)
+            self.out.location('gps/fix', t_s, lat, lon, h, sigma)
+        elif topic == 'nav/state':
+            self.last_state = msg
+        elif topic == 'nav/sigma' and self.last_state is not None \
+                and self.last_state.seq == msg.seq:
+            s = self.last_state
+            self.out.location('nav/fix', t_s, s.lat_rad, s.lon_rad, s.h_m,
+                              sigma_enu_m(s.lat_rad, s.h_m, *msg.sigma_r))
+
+    def _document(self, topic, payload):
+        try:
+            doc = control.decode(payload) if topic == 'control' else parse_ack(payload)
+        except ValueError as e:
+            err = MalformedFrame('garbage', str(e))
+            self.health.bad(topic, err)
+            self.out.malformed(topic, err, payload, self.t_s)
+            return
+        t_s = doc.get('t_s') if isinstance(doc.get('t_s'), (int, float)) else self.t_s
+        self.out.document(topic, doc, t_s)
+        if topic != 'control':
+            return
+        if doc['type'] == 'start' and self.start is None:
+            self.start = doc
+            self.out.metadata('gfbench.run', doc)
+        elif doc['type'] == 'end':
+            self.ends[doc['role']] = doc
+            self._maybe_done()
+        elif doc['type'] == 'error':
+            self.problem(f"{doc['role']} failed: {doc.get('message')}")
+
+    # -- the end ---------------------------------------------------------------------------
+    def _published(self, role):
+        return self.ends[role]['published'] if role in self.ends else {}
+
+    def _has_all_of(self, role):
+        return all(self.health.received(name) >= n for name, n in self._published(role).items())
+
+    def _maybe_done(self):
+        """Once all of the bench's samples are in: tell it we are done (flow.Credits)."""
+        if not self.done_sent and 'bench' in self.ends and self._has_all_of('bench'):
+            self.ack(self.imu, self.t_s, True)
+            self.done_sent = True
+
+    def _others(self):
+        consumers = self.start['consumers'] if self.start else []
+        return [r for r in consumers if r != ROLE]
+
+    def waiting_only_for_stragglers(self):
+        """Every process has ended or left: only late samples could still come."""
+        left = self.left()
+        return all(r in self.ends or r in left for r in ['bench'] + self._others())
+
+    def complete(self):
+        roles = ['bench'] + self._others()
+        return all(r in self.ends and self._has_all_of(r) for r in roles)
+
+    def finish(self):
+        """Write the bus summary (a message and metadata); returns it. The caller closes
+        the LogWriter."""
+        if not self.done_sent:
+            self.ack(self.imu, self.t_s, True)
+        for role in ['bench'] + self._others():
+            if role not in self.ends:
+                self.problem(f"no end document from {role}: the run did not finish")
+        published = {**self._published('bench'), **self._published('nav')}
+        bus = self.health.summary(published)
+        for name, row in bus['streams'].items():
+            if row['lost']:
+                self.problem(f"{name}: {row['lost']} messages lost")
+        summary = {**bus, 'problems': list(self.problems)}
+        self.out.summary(summary, self.t_s)
+        return summary
+
+
+class Recorder:
+    """Recording on a zenoh session: subscribe, announce, record until the run is over."""
+
+    def __init__(self, session, keys, path, log=stderr_log(ROLE)):
+        self.keys, self.log = keys, log
+        # one subscriber: the publication order holds within one only (bus)
+        self._inbox = Inbox(session, keys.everything)
+        self._acker = Acker(session, keys, ROLE)
+        self._presence = Presence(session, keys)
+        self.log_file = LogWriter(path)
+        self._token = session.liveliness().declare_token(keys.alive(ROLE))
+
+    def _ack(self, n, t_s, done):
+        if done:
+            self._acker.send(n, t_s, done=True)
+        else:
+            self._acker.progress(n, t_s)
+
+    def run(self, stop=None):
+        """Record until the run is over (or stop is set); returns the bus summary."""
+        stop = stop or threading.Event()
+        rec = Recording(self.log_file, self._ack, self.log, lambda: self._presence.left)
+        quiet = 0.0
+        try:
+            while not stop.is_set() and not rec.complete():
+                item = self._inbox.get(POLL_S)
+                if item is None:
+                    quiet += POLL_S
+                    if rec.waiting_only_for_stragglers() and quiet >= QUIET_S:
+                        break
+                    continue
+                quiet = 0.0
+                key, payload = item
+                rec.handle(self.keys.topic(key), payload)
+            if stop.is_set():
+                rec.problem("the recorder was stopped before the run was over")
+            return rec.finish()
+        finally:
+            self.log_file.close()
+
+
+def add_arguments(p):
+    p.add_argument('--out', required=True, type=Path, metavar='FILE.mcap',
+                   help='the MCAP file to write')
+    add_process_arguments(p)
+
+
+def run(args):
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())     # finish the file, then exit
+
+    def body(session, keys, log):
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        summary = Recorder(session, keys, args.out, log).run(stop)
+        log(f"wrote {args.out}: {sum(r['received'] for r in summary['streams'].values())} "
+            f"messages, {summary['malformed_total']} malformed samples")
+    return run_process(ROLE, args, body)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog='gfbench record', description=__doc__)
+    add_arguments(p)
+    return run(p.parse_args(argv))
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,312 @@
+"""`gfbench score LOG.mcap [--json] [--settle-s S]`: how good and how honest a run's nav was.
+
+score(log) turns a RunLog (mcaplog.read_run, or gfbench.offline for runs that never touched
+the bus) into one JSON-ready document; `gfbench fly --json`, regress, review and montecarlo
+all use it. Errors come from gfbench.tracks (estimated minus true, SI); this module only
+summarises them, converting to report units (deg for _deg keys) on the way out.
+
+  accuracy     per channel RMS, max |e| and 95th percentile of |e|, for the whole run and
+               for the settled window (t >= settle_s), the same for the GPS fixes alone
+  consistency  fraction of samples within +-1/2/3 sigma per channel with a filter sigma;
+               diagonal NEES per block (position, velocity, attitude eps, omega; and the
+               9-state position+velocity+attitude) against chi^2 95 % per sample; NIS per
+               GPS fix against chi^2(6) 95 %, and its mean against chi^2(6 n)/n
+  divergence   the filter's own flag and rule (mean NIS over a window of fixes, or a streak
+               of gate rejections: nav_summary) and this module's: position or attitude NEES
+               above its chi^2 99.9 % point in most of the samples of DIVERGENCE_S
+The top-level summary keys (rms, gps_rms, within_1sigma, nis_mean, nees_mean) are over the
+settled window: by default from the take-off of a ground start (the parked alignment is
+not flight), or SETTLE_AIR_START_S after an air start's first nav state.
+"""
+import json
+import math
+
+import numpy as np
+
+from nav.config import load_config
+from nav.stats import chi2_ppf
+
+from .clierrors import guarded
+from .mcaplog import read_run
+from .tracks import gps_track, nav_track
+
+SETTLE_AIR_START_S = 60.0
+SIGMA_LEVELS = (1, 2, 3)
+NEES_BLOCKS = {'position': ('position',), 'velocity': ('velocity',),
+               'attitude': ('attitude',), 'omega': ('omega',),
+               'combined': ('position', 'velocity', 'attitude')}
+NEES_SUMMARY = 'combined'
+DIVERGENCE_P = 0.999
+DIVERGENCE_S = 30.0
+DIVERGENCE_FRACTION = 0.5
+DIVERGENCE_BLOCKS = ('position', 'attitude')
+# magnitudes reported beside the channels: key -> the channels it is the norm of
+DERIVED = {'horizontal_m': ('north_m', 'east_m'), 'velocity_mps': ('vn_mps', 've_mps', 'vd_mps')}
+
+
+def score(log, settle_s=None):
+    """The score document of a RunLog (see the module docstring and the README)."""
+    nav = nav_track(log)
+    track = nav.track
+    settle, settle_rule = settle_time(nav, settle_s)
+    gps = gps_track(log)
+    settled, gps_settled = track.where(track.t_s >= settle), gps.where(gps.t_s >= settle)
+    problems = list(log.problems)
+    if nav.unmatched:
+        problems.append(f"{nav.unmatched} of {len(log.states)} nav states have no truth record "
+                        "and are not scored")
+    if len(settled.t_s) == 0:
+        problems.append(f"the settled window (t >= {settle:g} s) holds no scored sample")
+    accuracy = {'whole': {'nav': _accuracy(track), 'gps': _accuracy(gps)},
+                'settled': {'nav': _accuracy(settled), 'gps': _accuracy(gps_settled)}}
+    within = {f'within_{k}sigma': _within(settled, k) for k in SIGMA_LEVELS}
+    nees = {name: _nees(settled, groups) for name, groups in NEES_BLOCKS.items()}
+    nis = _nis(log.innovations, settle)
+    divergence = {'filter': _filter_divergence(log.nav_summary),
+                  'nees': _nees_divergence(track)}
+    meta = log.meta
+    doc = {
+        'profile': meta.get('profile_name'), 'seed': meta.get('seed'),
+        'grade': meta.get('grade'), 'filter': meta.get('filter'),
+        'run_id': meta.get('run_id'), 'source': meta.get('source', 'mcap'), 'path': log.path,
+        'duration_s': float(np.ptp(log.truth['t_s'])),
+        'settle_s': settle, 'settle_rule': settle_rule,
+        'samples': {'nav_states': len(log.states), 'scored': len(track.t_s),
+                    'settled': len(settled.t_s), 'gps_fixes': len(log.gps),
+                    'gps_scored': len(gps.t_s), 'imu': log.imu_count},
+        'rms': _pick(accuracy['settled']['nav'], 'rms'),
+        'gps_rms': _pick(accuracy['settled']['gps'], 'rms'),
+        'within_1sigma': within['within_1sigma'],
+        'within_1sigma_mean': _mean(within['within_1sigma'].values()),
+        'nis_mean': nis['mean'],
+        'nees_mean': nees[NEES_SUMMARY]['mean'], 'nees_dof': nees[NEES_SUMMARY]['dof'],
+        'nees_kind': 'diagonal',
+        'diverged': bool(divergence['filter']['diverged'] or divergence['nees']['diverged']),
+        'messages': {k: int(log.messages.get(k, 0)) for k in
+                     ('published', 'received', 'lost', 'malformed')},
+        'truncated': bool(log.truncated), 'problems': problems,
+        'accuracy': accuracy,
+        'consistency': {**within, 'expected_gaussian': {f'within_{k}sigma': math.erf(k / 2 ** .5)
+                                                        for k in SIGMA_LEVELS},
+                        'gps_within_1sigma': _within(gps_settled, 1)},
+        'nees': nees, 'nis': nis, 'divergence': divergence,
+    }
+    return jsonable(doc)
+
+
+def settle_time(nav, settle_s=None):
+    """(start of the settled window in s, the rule that gave it)."""
+    if settle_s is not None:
+        return float(settle_s), 'given (--settle-s)'
+    t = nav.track.t_s
+    if nav.on_ground[0]:
+        off = np.flatnonzero(~nav.on_ground)
+        if len(off):
+            return float(t[off[0]]), 'take-off: the first sample with the wheels off the ground'
+        return math.inf, 'the aircraft never left the ground: nothing is settled'
+    return float(t[0]) + SETTLE_AIR_START_S, \
+        f'air start: {SETTLE_AIR_START_S:g} s after the first nav state'
+
+
+def _spread(e):
+    """RMS, max |e| and 95th percentile of |e| (NaN for no samples; NaN errors propagate)."""
+    if len(e) == 0:
+        return {'rms': math.nan, 'max': math.nan, 'p95': math.nan}
+    a = np.abs(e)
+    return {'rms': float(np.sqrt(np.mean(a * a))), 'max': float(np.max(a)),
+            'p95': float(np.percentile(a, 95))}
+
+
+def _accuracy(track):
+    """{channel key: {rms, max, p95}} in report units, with the DERIVED magnitudes."""
+    out = {}
+    for i, c in enumerate(track.channels):
+        out[c.key] = _spread(track.error[:, i] * c.scale)
+        for key, parts in DERIVED.items():
+            if c.key == parts[-1]:      # a magnitude follows its components
+                cols = [track.index(p) for p in parts]
+                out[key] = _spread(np.sqrt(np.sum(track.error[:, cols] ** 2, axis=1)))
+    return out
+
+
+def _pick(stats, what):
+    return {key: s[what] for key, s in stats.items()}
+
+
+def _within(track, k):
+    """{channel: fraction of samples with |e| < k sigma}; a NaN error counts as outside."""
+    out = {}
+    for i, c in enumerate(track.channels):
+        if c.group != 'euler':
+            inside = np.abs(track.error[:, i]) < k * track.sigma[:, i]
+            out[c.key] = float(inside.mean()) if len(inside) else math.nan
+    return out
+
+
+def _mean(values):
+    values = list(values)
+    return float(np.mean(values)) if values else math.nan
+
+
+def _nees(track, groups):
+    dof = 3 * len(groups)
+    x = track.nees(groups)
+    lo, hi = chi2_ppf(0.025, dof), chi2_ppf(0.975, dof)
+    return {'dof': dof, 'mean': float(np.mean(x)) if len(x) else math.nan,
+            'band95': [lo, hi],
+            'inside_band95': float(((x >= lo) & (x <= hi)).mean()) if len(x) else math.nan}
+
+
+def _nis(inn, settle):
+    """NIS per fix against chi^2(6): all fixes and the settled ones."""
+    nis, t = inn['nis'], inn['t_s']
+    sel = t >= settle
+    n = int(sel.sum())
+    lo, hi = chi2_ppf(0.025, 6), chi2_ppf(0.975, 6)
+    inside = (nis >= lo) & (nis <= hi)
+    return {'fixes': len(nis), 'fixes_settled': n,
+            'mean': float(nis[sel].mean()) if n else math.nan,
+            'mean_all': float(nis.mean()) if len(nis) else math.nan,
+            'band95_per_fix': [lo, hi],
+            'inside_band95': float(inside[sel].mean()) if n else math.nan,
+            # fixes are independent for a consistent filter: the mean of n is chi^2(6 n) / n
+            'mean_band95': [chi2_ppf(0.025, 6 * n) / n, chi2_ppf(0.975, 6 * n) / n] if n else None,
+            'rejected': int((~inn['accepted']).sum()),
+            'rejected_settled': int((~inn['accepted'][sel]).sum())}
+
+
+def _filter_divergence(summary):
+    cfg = load_config()
+    rule = (f"the filter's own: mean NIS over {cfg.divergence_window_fixes} fixes above "
+            f"{cfg.divergence_nis_factor:g} x 6, or {cfg.divergence_rejections} fixes in a row "
+            f"rejected by its chi^2 gate (p = {cfg.gps_gate_probability:g}), or a non-finite "
+            "state (nav/defaults.toml)")
+    if summary is None:
+        return {'diverged': None, 'at_s': None, 'rule': rule,
+                'reason': 'unknown: the log has no nav end document'}
+    return {'diverged': bool(summary.get('diverged')), 'at_s': summary.get('diverged_at_s'),
+            'reason': summary.get('divergence_reason'), 'rule': rule}
+
+
+def _nees_divergence(track):
+    """The first time a block's NEES has been above its bound in more than
+    DIVERGENCE_FRACTION of the samples of the last DIVERGENCE_S (a majority, not every
+    sample: an inconsistent filter's NEES still dips below now and then)."""
+    bound = chi2_ppf(DIVERGENCE_P, 3)
+    rule = (f"the scorer's: {' or '.join(DIVERGENCE_BLOCKS)} NEES (3 dof, diagonal) above its "
+            f"chi^2 {100 * DIVERGENCE_P:g} % point ({bound:.2f}) in more than "
+            f"{DIVERGENCE_FRACTION:.0%} of the samples of {DIVERGENCE_S:g} s (a non-finite "
+            "state counts as above)")
+    t = track.t_s
+    start = np.searchsorted(t, t - DIVERGENCE_S, side='right')     # window (t - S, t]
+    full = t - t[0] >= DIVERGENCE_S
+    found = []
+    for block in DIVERGENCE_BLOCKS:
+        over = np.r_[0, np.cumsum(~(track.nees((block,)) <= bound))]
+        idx = np.arange(len(t))
+        fraction = (over[idx + 1] - over[start]) / (idx + 1 - start)
+        hit = np.flatnonzero(full & (fraction > DIVERGENCE_FRACTION))
+        if len(hit):
+            found.append((float(t[hit[0]]), block))
+    if not found:
+        return {'diverged': False, 'at_s': None, 'reason': None, 'rule': rule}
+    at, block = min(found)
+    return {'diverged': True, 'at_s': at, 'rule': rule,
+            'reason': f"{block} NEES above {bound:.2f} in more than {DIVERGENCE_FRACTION:.0%} "
+                      f"of the {DIVERGENCE_S:g} s up to t = {at:.1f} s"}
+
+
+def jsonable(x):
+    """Plain JSON types; non-finite floats become None (JSON has no NaN)."""
+    if isinstance(x, dict):
+        return {str(k): jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [jsonable(v) for v in x]
+    if isinstance(x, (bool, np.bool_)):
+        return bool(x)
+    if isinstance(x, (int, np.integer)):
+        return int(x)
+    if isinstance(x, (float, np.floating)):
+        return float(x) if math.isfinite(x) else None
+    return x
+
+
+# -- text ------------------------------------------------------------------------------
+def fmt(x, spec='.3g'):
+    return '-' if x is None else format(x, spec)
+
+
+SCORE_COLUMNS = ('channel', 'RMS', 'max', 'p95', 'whole RMS', 'GPS RMS', 'in 1/2/3 sigma')
+
+
+def score_rows(doc):
+    """Per channel: key, settled RMS / max / p95, whole-run RMS, GPS RMS, fractions within
+    1/2/3 sigma (text cells; '' where a channel has no such figure)."""
+    acc, cons = doc['accuracy'], doc['consistency']
+    nav, gps, whole = acc['settled']['nav'], acc['settled']['gps'], acc['whole']['nav']
+    rows = []
+    for key, s in nav.items():
+        within = '/'.join(fmt(cons[f'within_{k}sigma'][key], '.2f') for k in SIGMA_LEVELS) \
+            if key in cons['within_1sigma'] else ''
+        rows.append((key, fmt(s['rms']), fmt(s['max']), fmt(s['p95']), fmt(whole[key]['rms']),
+                     fmt(gps[key]['rms']) if key in gps else '', within))
+    return rows
+
+
+def summary_lines(doc):
+    """NIS, NEES, divergence, messages and problems, one statement per line."""
+    nis = doc['nis']
+    band = nis['mean_band95'] or (None, None)
+    lines = [f"NIS: mean {fmt(nis['mean'])} over {nis['fixes_settled']} settled fixes (chi^2 "
+             f"95 % band of the mean {fmt(band[0])}-{fmt(band[1])}); "
+             f"{fmt(nis['inside_band95'], '.1%')} of fixes inside the per-fix band "
+             f"{nis['band95_per_fix'][0]:.2f}-{nis['band95_per_fix'][1]:.2f}; "
+             f"{nis['rejected']} rejected by the gate"]
+    for name, n in doc['nees'].items():
+        lines.append(f"NEES {name} ({n['dof']} dof, diagonal): mean {fmt(n['mean'])}, "
+                     f"{fmt(n['inside_band95'], '.1%')} of samples inside the chi^2 95 % band "
+                     f"{n['band95'][0]:.2f}-{n['band95'][1]:.2f}")
+    lines.append(f"diverged: {'YES' if doc['diverged'] else 'no'}")
+    for who, d in doc['divergence'].items():
+        state = 'unknown' if d['diverged'] is None else ('YES' if d['diverged'] else 'no')
+        at = f" at t = {d['at_s']:.1f} s: {d['reason']}" if d['diverged'] else ''
+        lines.append(f"divergence by {who} rule: {state}{at} [{d['rule']}]")
+    m = doc['messages']
+    lines.append(f"messages: {m['published']} published, {m['received']} received, "
+                 f"{m['lost']} lost, {m['malformed']} malformed"
+                 + ('' if doc['source'] == 'mcap' else f" ({doc['source']} run: no bus)"))
+    if doc['truncated']:
+        lines.append('TRUNCATED: the log ends early; scored as far as it goes')
+    return lines + [f"problem: {p}" for p in doc['problems']]
+
+
+def format_text(doc):
+    """The score as a human-readable table and summary."""
+    widths = (16, 9, 9, 9, 11, 10, 19)
+
+    def row(cells):
+        return ''.join(f"{c:<{w}}" if i == 0 else f"{c:>{w}}"
+                       for i, (c, w) in enumerate(zip(cells, widths)))
+    head = [f"{doc['profile']}  seed {doc['seed']}  grade {doc['grade']}  filter "
+            f"{doc['filter']}  {doc['duration_s']:.0f} s  ({doc['path']})",
+            f"settled from t = {fmt(doc['settle_s'], '.1f')} s: {doc['settle_rule']}", '',
+            row(SCORE_COLUMNS)]
+    return '\n'.join(head + [row(r) for r in score_rows(doc)] + [''] + summary_lines(doc))
+
+
+# -- command line -------------------------------------------------------------------------
+def add_arguments(p):
+    p.add_argument('log', metavar='LOG.mcap', help='a run log written by gfbench fly / record')
+    p.add_argument('--json', action='store_true', help='print the score as one JSON document')
+    p.add_argument('--settle-s', type=float, metavar='S',
+                   help='start of the settled window in s of sim time (default: take-off, '
+                        f'or {SETTLE_AIR_START_S:g} s after an air start)')
+
+
+def run(args):
+    def body():
+        doc = score(read_run(args.log), args.settle_s)
+        print(json.dumps(doc, indent=2) if args.json else format_text(doc))
+        return 0
+    return guarded('score', body)
+

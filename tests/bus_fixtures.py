@@ -1,0 +1,143 @@
+"""Shared pieces of the bus tests: a short profile, a loopback router, offline references.
+
+Import the fixtures into a test module (from bus_fixtures import router, ...). Zenoh runs
+on loopback only, on a free port, with multicast scouting off (gfbench.bus).
+"""
+import functools
+import threading
+
+import pytest
+
+from bench.profile import load_profile
+from gfbench import pipeline
+from gfbench.bus import BusConfig, free_local_endpoint, open_session, router_config
+
+# Parked 30 s for the alignment, then the take-off roll and climb-out: 90 s at 100 Hz,
+# 9001 IMU samples, GPS at 1 Hz with a 0.1 s latency (so fixes go out between samples'
+# times of validity and their use, which is what gps_before orders).
+SHORT_PROFILE = '''\
+name = "bus-short"
+description = "test: parked 30 s for alignment, then the take-off roll and climb-out"
+aircraft = "c172x"
+duration_s = 90
+sim_rate_hz = 200
+
+[initial]
+lat_deg = 45.0
+lon_deg = 7.5
+alt_m = 300.0
+on_ground = true
+heading_deg = 90.0
+
+[imu]
+half_size_m = 0.1
+lever_arm_m = [0.3, 0.0, 0.1]
+grade = "paper"
+rate_hz = 100
+
+[gps]
+rate_hz = 1
+latency_s = 0.1
+
+[nav]
+alignment_s = 30
+
+[[timeline]]
+t_s = 30
+brakes = 0
+[[timeline]]
+t_s = 30
+throttle = 1.0
+[[timeline]]
+t_s = 30
+flaps_deg = 10
+[[timeline]]
+t_s = 30
+heading_deg = 90
+[[timeline]]
+t_s = 30
+altitude_m = 600
+'''
+
+# An air start (the AirStart state and P0 travel in the start document).
+AIR_PROFILE = '''\
+name = "bus-air"
+description = "test: air start at 1000 m, one turn"
+aircraft = "c172x"
+duration_s = 40
+
+[initial]
+lat_deg = 45.0
+lon_deg = 7.5
+alt_m = 1000.0
+on_ground = false
+airspeed_kt = 100
+heading_deg = 0.0
+
+[nav]
+initial_bias_sigma_ug = 1000
+
+[[timeline]]
+t_s = 10
+heading_deg = 90
+'''
+
+
+def write_profile(directory, text):
+    name = text.split('"')[1]
+    path = directory / f'{name}.toml'
+    path.write_text(text)
+    return load_profile(path)
+
+
+@pytest.fixture(scope='session')
+def short_profile(tmp_path_factory):
+    return write_profile(tmp_path_factory.mktemp('profiles'), SHORT_PROFILE)
+
+
+@pytest.fixture(scope='session')
+def air_profile(tmp_path_factory):
+    return write_profile(tmp_path_factory.mktemp('profiles'), AIR_PROFILE)
+
+
+@functools.cache
+def offline(profile, seed):
+    """(SensorRun, NavResult) of the offline pipeline, computed once per test session."""
+    cfg = pipeline.nav_config(profile)
+    run = pipeline.simulate(profile, seed, cfg=cfg)
+    return run, pipeline.navigate(run, cfg)
+
+
+@pytest.fixture
+def router():
+    """A zenoh router on a free loopback port; its endpoint."""
+    endpoint = free_local_endpoint()
+    with open_session(router_config((endpoint,))):
+        yield endpoint
+
+
+def client(endpoint):
+    return open_session(BusConfig(connect=(endpoint,)))
+
+
+class Worker(threading.Thread):
+    """A thread whose result or exception join_result() hands back."""
+
+    def __init__(self, target, *args):
+        super().__init__(daemon=True)
+        self._target_fn, self._args = target, args
+        self.result = self.error = None
+
+    def run(self):
+        try:
+            self.result = self._target_fn(*self._args)
+        except BaseException as e:      # handed to the test thread by join_result
+            self.error = e
+
+    def join_result(self, timeout):
+        self.join(timeout)
+        if self.is_alive():
+            raise TimeoutError(f"{self._target_fn.__name__} still running after {timeout} s")
+        if self.error is not None:
+            raise self.error
+        return self.result

@@ -1,0 +1,127 @@
+"""The bus in one process: bench, nav and recorder on their own zenoh sessions through a
+loopback router, as the processes run them."""
+import json
+import threading
+import time
+
+import pytest
+
+from bench.publisher import BenchOptions, publish_run
+from bus_fixtures import Worker, client, offline, router, short_profile  # noqa: F401
+from gfbench import control
+from gfbench.bus import RunKeys, declare_publisher
+from gfbench.flow import PeerLost
+from gfbench.mcaplog import read_run
+from gfbench.navproc import NavNode
+from gfbench.recorder import Recorder
+from gfbench.wire import FrameDecoder, imu_sample, message_id
+
+QUIET = lambda text: None   # noqa: E731 (the processes' logs are not under test here)
+
+
+def start_run(endpoint, profile, seed, run_id, path):
+    """Nav and recorder threads on their own sessions, then the bench in a third thread."""
+    sessions = [client(endpoint) for _ in range(3)]
+    keys = RunKeys(run_id)
+    nav = Worker(NavNode(sessions[0], keys, QUIET).run)
+    rec = Worker(Recorder(sessions[1], keys, path, QUIET).run)
+    bench = Worker(publish_run, sessions[2], keys, profile, BenchOptions(seed), QUIET)
+    for w in (nav, rec, bench):
+        w.start()
+    return sessions, nav, rec, bench
+
+
+def test_two_runs_share_a_router_without_crosstalk(router, short_profile, tmp_path):
+    # the offline references first: they also leave the JSBSim truth in the pipeline's
+    # cache, since JSBSim must not fly in two threads at once (its Python callbacks crash)
+    references = {seed: offline(short_profile, seed) for seed in (1, 2)}
+    runs = {seed: start_run(router, short_profile, seed, f'bus-test-{seed}',
+                            tmp_path / f'{seed}.mcap') for seed in (1, 2)}
+    for seed, (sessions, nav, rec, bench) in runs.items():
+        counts = bench.join_result(120)
+        nav_end = nav.join_result(30)
+        rec.join_result(30)
+        for s in sessions:
+            s.close()
+        _, res = references[seed]
+        log = read_run(tmp_path / f'{seed}.mcap')
+        # each run's nav saw its own bench only: its output is its own offline result,
+        # bit for bit (two runs at once, one router)
+        assert log.states.tobytes() == res.states.tobytes(), seed
+        assert log.innovations['nu'].tobytes() == res.innovations['nu'].tobytes()
+        assert nav_end['summary'] == json.loads(control.encode(res.summary))
+        # nothing lost, nothing malformed, every count as published
+        assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
+        assert log.messages['streams']['imu'] == {'received': counts['imu'],
+                                                  'published': counts['imu'], 'lost': 0,
+                                                  'reordered': 0}
+        assert nav_end['bus']['malformed_total'] == 0
+
+
+def test_the_bench_never_runs_more_than_a_window_ahead(router, short_profile):
+    """A consumer much slower than the bench: the credits hold the bench back. A fast
+    observer on its own session sees each sample as the bench publishes it, and compares
+    its number with what the slow consumer has acknowledged by then."""
+    window, keys = 300, RunKeys('bus-window')
+    slow, observer = client(router), client(router)
+    received, acked, lead = [], [0], []
+    decoder, imu_id = FrameDecoder(), message_id('GF_IMU')
+    ack = declare_publisher(slow, keys.ack('slow'))
+    ended = threading.Event()
+
+    def consume(sample):
+        received.append(imu_sample(decoder.decode(sample.payload.to_bytes(), imu_id)).seq)
+        time.sleep(2e-4)                    # the slow part
+        if len(received) % 50 == 0:
+            acked[0] = len(received)        # before the bench can know it: a safe bound
+            ack.put(json.dumps({'imu': acked[0], 't_s': None, 'done': False}).encode())
+
+    def observe(sample):
+        lead.append(FrameDecoder().decode(sample.payload.to_bytes(), imu_id).seq - acked[0])
+
+    def on_control(sample):
+        if control.decode(sample.payload.to_bytes())['type'] == 'end':
+            ended.set()
+
+    subs = [slow.declare_subscriber(keys.stream('imu'), consume),
+            slow.declare_subscriber(keys.control, on_control),
+            observer.declare_subscriber(keys.stream('imu'), observe)]
+    token = slow.liveliness().declare_token(keys.alive('slow'))
+    with client(router) as bench_session:
+        bench = Worker(publish_run, bench_session, keys, short_profile,
+                       BenchOptions(1, window=window, consumers=('slow',)), QUIET)
+        bench.start()
+        assert ended.wait(120)
+        while len(received) < 9001:         # the end document may overtake the last samples
+            time.sleep(0.01)
+        ack.put(json.dumps({'imu': len(received), 't_s': None, 'done': True}).encode())
+        counts = bench.join_result(30)
+    token.undeclare()
+    for s in subs:
+        s.undeclare()
+    slow.close()
+    observer.close()
+    # zero loss, in order
+    assert received == list(range(counts['imu']))
+    # sample k goes out only while k - acked < window (acks only grow after that)
+    assert max(lead) < window
+    # and the bench does run ahead up to the window (acks come every 50 samples)
+    assert max(lead) >= window - 50
+
+
+def test_the_bench_stops_when_a_consumer_leaves(router, short_profile):
+    keys = RunKeys('bus-leave')
+    consumer = client(router)
+    token = consumer.liveliness().declare_token(keys.alive('nav'))
+    with client(router) as bench_session:
+        bench = Worker(publish_run, bench_session, keys, short_profile,
+                       BenchOptions(1, window=100, consumers=('nav',)), QUIET)
+        bench.start()
+        time.sleep(3.0)                     # simulated, published 100 samples, blocked
+        t0 = time.monotonic()
+        token.undeclare()
+        consumer.close()
+        with pytest.raises(PeerLost, match='nav'):
+            bench.join_result(10)
+        # the token's removal reaches the bench at once; it allows 1 s for a last ack
+        assert time.monotonic() - t0 < 3.0

@@ -1,0 +1,62 @@
+"""Control documents: the start document carries what the nav needs, exactly."""
+import math
+
+import numpy as np
+import pytest
+
+from bus_fixtures import air_profile, offline, short_profile  # noqa: F401 (fixtures)
+from gfbench import control
+from nav.runner import AirStart, GroundStart
+
+
+def test_air_start_crosses_as_json_exactly(air_profile):
+    run, _ = offline(air_profile, 3)
+    assert isinstance(run.start, AirStart)
+    doc = control.decode(control.encode(control.start_document('r1', run, 'fixed-wing', 10,
+                                                               2000, ('nav', 'record'))))
+    start = control.RunStart.from_document(doc).nav_start
+    s, s0 = start.state, run.start.state
+    # the handed-over state and P0 come back bit for bit (JSON writes floats with repr),
+    # so the nav process starts from exactly what the offline pipeline uses
+    assert (s.t_s, s.lat, s.lon, s.h) == (s0.t_s, s0.lat, s0.lon, s0.h)
+    for a, b in ((s.v_n, s0.v_n), (s.q_nb, s0.q_nb), (s.omega_ib_b, s0.omega_ib_b), (s.b, s0.b),
+                 (start.P0, run.start.P0)):
+        assert np.asarray(a, float).tobytes() == np.asarray(b, float).tobytes()
+
+
+def test_start_document_rebuilds_the_profile_and_the_gps_context(short_profile):
+    run, _ = offline(short_profile, 1)
+    doc = control.decode(control.encode(control.start_document('r1', run, 'paper', 10, 500,
+                                                               ('nav',))))
+    start = control.RunStart.from_document(doc)
+    p = start.profile
+    # the profile parsed from the document's text is the one flown (path aside)
+    assert (p.name, p.text, p.imu, p.gps, p.nav, p.initial, p.timeline) == \
+        (short_profile.name, short_profile.text, short_profile.imu, short_profile.gps,
+         short_profile.nav, short_profile.initial, short_profile.timeline)
+    assert start.nav_start == GroundStart(short_profile.initial.heading_rad)
+    ctx = start.gps_context
+    assert (ctx.imu_rate_hz, ctx.latency_s) == (100.0, 0.1)
+    assert ctx.sigma_h_m == run.gps['sigma_h_m'][0]
+    assert (doc['seed'], doc['grade'], doc['filter'], doc['imu_samples']) == \
+        (1, 'paper', 'paper', len(run.imu))
+
+
+def test_non_finite_numbers_become_null():
+    doc = control.decode(control.encode({'type': 'end', 'role': 'nav', 'x': [math.nan, 1.5],
+                                         'y': {'z': math.inf}}))
+    # JSON has no NaN: null, so any JSON reader (Foxglove) can read the documents
+    assert doc['x'] == [None, 1.5] and doc['y'] == {'z': None}
+
+
+@pytest.mark.parametrize('payload, what', [(b'\xff\x00', 'not a JSON document'),
+                                           (b'[1, 2]', "string 'type' and 'role'"),
+                                           (b'{"type": "start"}', "string 'type' and 'role'")])
+def test_bad_documents_are_refused_clearly(payload, what):
+    with pytest.raises(control.ControlError, match=what):
+        control.decode(payload)
+
+
+def test_a_start_document_must_be_complete():
+    with pytest.raises(control.ControlError, match='lacks .*profile_text'):
+        control.RunStart.from_document({'type': 'start', 'role': 'bench', 'run_id': 'x'})

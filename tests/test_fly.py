@@ -1,0 +1,234 @@
+"""`gfbench fly` end to end: real processes, a real router, the MCAP they leave."""
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from bench.profile import DEFAULT_PROFILE, load_profile
+from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,  # noqa: F401
+                          write_profile)
+from gfbench.bus import RunKeys
+from gfbench.flow import parse_ack
+from gfbench.mcaplog import read_run
+from gfbench.wire import Link, imu_message
+from test_wire import frame_with_id
+
+ROOT = Path(__file__).resolve().parent.parent
+RNG = np.random.default_rng(99)
+
+
+class Fly:
+    """`gfbench fly` as a child process; its stderr collected as it comes."""
+
+    def __init__(self, profile, out, *args, seed=1):
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        self.popen = subprocess.Popen(
+            [sys.executable, '-m', 'gfbench.cli', 'fly', profile.path, '--seed', str(seed),
+             '--out', str(out), *args], cwd=out.parent, env=env, stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE, text=True)
+        self.lines, self.pids, self._stdout = [], {}, []
+        self._readers = [threading.Thread(target=self._read_stderr, daemon=True),
+                         threading.Thread(target=lambda: self._stdout.append(
+                             self.popen.stdout.read()), daemon=True)]
+        for r in self._readers:
+            r.start()
+
+    def _read_stderr(self):
+        for line in self.popen.stderr:
+            self.lines.append(line)
+            m = re.match(r'(\w+) started \(pid (\d+)\)', line)
+            if m:
+                self.pids[m.group(1)] = int(m.group(2))
+
+    def wait(self, timeout):
+        self.popen.wait(timeout)
+        for r in self._readers:
+            r.join(5)
+        return self.popen.returncode, ''.join(self._stdout), ''.join(self.lines)
+
+
+def watch_acks(session, run_id, role):
+    """A list that fills with the IMU counts role acks (its progress)."""
+    seen = []
+    sub = session.declare_subscriber(RunKeys(run_id).ack(role),
+                                     lambda s: seen.append(parse_ack(s.payload.to_bytes())['imu']))
+    return seen, sub
+
+
+def wait_until(condition, timeout, what):
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            raise TimeoutError(what)
+        time.sleep(0.01)
+
+
+def dead(pid):
+    try:
+        with open(f'/proc/{pid}/stat') as f:
+            return f.read().rsplit(')', 1)[1].split()[0] in ('Z', 'X')
+    except FileNotFoundError:
+        return True
+
+
+@pytest.fixture(scope='module')
+def long_profile(tmp_path_factory):
+    """The short profile flown for 200 s: long enough to act on mid-run."""
+    text = SHORT_PROFILE.replace('bus-short', 'bus-200s').replace('duration_s = 90',
+                                                                   'duration_s = 200')
+    return write_profile(tmp_path_factory.mktemp('profiles'), text)
+
+
+def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):
+    logs, docs = [], []
+    for i in (1, 2):
+        code, stdout, stderr = Fly(short_profile, tmp_path / f'run{i}.mcap', '--json').wait(180)
+        assert code == 0, stderr
+        docs.append(json.loads(stdout))
+        logs.append(read_run(tmp_path / f'run{i}.mcap'))
+    run, res = offline(short_profile, 1)
+    for log in logs:
+        # the nav's output does not depend on timing: the same (profile, seed) gives the
+        # same doubles, and the same as the offline pipeline
+        assert log.states.tobytes() == res.states.tobytes()
+        assert log.innovations['nu'].tobytes() == res.innovations['nu'].tobytes()
+        assert log.innovations['nis'].tobytes() == res.innovations['nis'].tobytes()
+        assert log.nav_summary['fixes'] == res.summary['fixes']
+    assert logs[0].states.tobytes() == logs[1].states.tobytes()
+    log, doc = logs[0], docs[0]
+    # what was published is in the MCAP: 100 Hz IMU over 90 s (+ the t = 0 sample), GPS at
+    # 1 Hz (the last fix falls after the last sample), truth at 10 Hz, nav at 10 Hz
+    s = log.messages['streams']
+    assert log.imu_count == s['imu']['published'] == 9001
+    assert len(log.gps) == s['gps']['published'] == 90
+    assert len(log.truth) == s['truth']['published'] == 901
+    assert len(log.states) == s['nav/state']['published'] == len(res.states)
+    assert len(log.innovations) == s['nav/innovation']['published'] == len(res.innovations)
+    assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
+    assert not log.truncated and log.problems == ()
+    # --json prints the score document (gfbench.score) of that MCAP
+    assert doc['path'] == str(tmp_path / 'run1.mcap') and doc['messages']['lost'] == 0
+
+
+def malformed_samples(n_each):
+    """n_each of each kind: random bytes, bad CRC, unknown message id, truncated."""
+    good = Link().frame(imu_message(5, 0.05, np.ones(6), 0))
+    out = []
+    for _ in range(n_each):
+        bad = bytearray(good)
+        bad[30] ^= 0xFF
+        out += [b'\x00' + RNG.bytes(40), bytes(bad), frame_with_id(77777), good[:-7]]
+    return out
+
+
+def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_path):
+    run_id, n_each = 'garbage-test', 5
+    keys = RunKeys(run_id)
+    with client(router) as session:
+        acks, sub = watch_acks(session, run_id, 'nav')
+        fly = Fly(short_profile, tmp_path / 'g.mcap', '--connect', router, '--run-id', run_id,
+                  '--verbose')
+        wait_until(lambda: acks and acks[-1] >= 1000, 60, 'the nav did not start')
+        for key in (keys.stream('imu'), keys.stream('gps')):
+            for payload in malformed_samples(n_each):
+                session.put(key, payload)
+        code, _, stderr = fly.wait(120)
+        sub.undeclare()
+    # the run goes on and completes
+    assert code == 0, stderr
+    log = read_run(tmp_path / 'g.mcap')
+    # every malformed sample is counted, by kind, and nothing else is lost
+    assert log.messages['malformed'] == 2 * 4 * n_each
+    assert log.messages['malformed_by_kind'] == {'garbage': 10, 'bad_crc': 10,
+                                                 'unknown_id': 10, 'truncated': 10}
+    assert log.messages['lost'] == 0
+    # the nav skipped them too, said so, and its output is untouched by them
+    nav = log.messages['nav']
+    assert nav['malformed_total'] == 40 and nav['streams']['imu']['lost'] == 0
+    assert 'nav: skipped a malformed sample on imu' in stderr
+    assert log.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
+
+
+def test_killing_the_nav_ends_the_run_naming_it(router, short_profile, tmp_path):
+    run_id = 'kill-nav-test'
+    with client(router) as session:
+        acks, sub = watch_acks(session, run_id, 'nav')
+        fly = Fly(short_profile, tmp_path / 'k.mcap', '--connect', router, '--run-id', run_id)
+        wait_until(lambda: acks and acks[-1] >= 2000, 60, 'the nav did not get going')
+        os.kill(fly.pids['nav'], signal.SIGKILL)
+        t_kill = time.monotonic()
+        code, _, stderr = fly.wait(30)
+        elapsed = time.monotonic() - t_kill
+        sub.undeclare()
+    # fly notices at once (it polls its children) and stops the others in order
+    assert code != 0 and elapsed < 5.0, (code, elapsed)
+    assert re.search(r'nav process \(pid \d+\) was killed by SIGKILL', stderr), stderr
+    assert 'partial MCAP kept' in stderr
+    # the recorder finished the file on SIGTERM: readable, with the run's first part
+    log = read_run(tmp_path / 'k.mcap')
+    assert not log.truncated
+    assert 0 < len(log.states) < len(offline(short_profile, 1)[1].states)
+    assert any('nav' in p for p in log.problems)
+    assert all(dead(pid) for pid in fly.pids.values())
+
+
+def test_a_recorder_killed_hard_leaves_a_readable_log(router, long_profile, tmp_path):
+    run_id = 'kill-record-test'
+    with client(router) as session:
+        acks, sub = watch_acks(session, run_id, 'record')
+        fly = Fly(long_profile, tmp_path / 'r.mcap', '--connect', router, '--run-id', run_id)
+        wait_until(lambda: acks and acks[-1] >= 2000, 60, 'the recorder did not get going')
+        t_first = time.monotonic()
+        # past the recorder's 1 s chunk flush, well before the end of the run
+        wait_until(lambda: time.monotonic() - t_first > 1.5 and acks[-1] >= 6000, 60,
+                   'the run was too slow')
+        os.kill(fly.pids['record'], signal.SIGKILL)
+        code, _, stderr = fly.wait(30)
+        sub.undeclare()
+    assert code != 0 and re.search(r'record process \(pid \d+\) was killed by SIGKILL', stderr)
+    log = read_run(tmp_path / 'r.mcap')
+    # no footer, no summary: read up to the last whole chunk
+    assert log.truncated
+    assert log.imu_count > 1000 and len(log.truth) > 10
+
+
+def test_no_process_outlives_fly(long_profile, tmp_path):
+    fly = Fly(long_profile, tmp_path / 'o.mcap')
+    wait_until(lambda: any(re.match(r'progress: [2-9]\d%', ln) for ln in fly.lines), 60,
+               'the run did not get going')
+    fly.popen.kill()                    # no chance to clean up: the lifelines must do it
+    fly.wait(10)
+    # each child's stdin was a pipe from fly: at its end of file, the child ends
+    wait_until(lambda: all(dead(pid) for pid in fly.pids.values()), 10,
+               f'children still running: {fly.pids}')
+    # the recorder's lifeline gave it a SIGTERM: it finished its file
+    log = read_run(tmp_path / 'o.mcap')
+    assert not log.truncated and log.imu_count > 0
+
+
+@pytest.mark.slow
+def test_fly_the_default_profile(tmp_path):
+    profile = load_profile(DEFAULT_PROFILE)
+    code, stdout, stderr = Fly(profile, tmp_path / 'default.mcap', '--json').wait(900)
+    assert code == 0, stderr
+    log = read_run(tmp_path / 'default.mcap')
+    run, res = offline(profile, 1)
+    assert log.states.tobytes() == res.states.tobytes()
+    s = log.messages['streams']
+    # 100 Hz IMU, 1 Hz GPS, 10 Hz truth and nav over the whole profile, as published
+    assert log.imu_count == s['imu']['published'] == len(run.imu)
+    # every fix available by the last sample (1 Hz over 840 s, t = 0 .. 840)
+    assert len(log.gps) == s['gps']['published'] == \
+        np.sum(run.gps['t_avail_s'] <= run.truth['t_s'][-1] + 1e-9) == 841
+    assert len(log.truth) == s['truth']['published'] == len(run.imu[::10])
+    assert len(log.states) == s['nav/state']['published'] == len(res.states)
+    assert len(log.innovations) == s['nav/innovation']['published'] == len(res.innovations)
+    assert log.messages['lost'] == 0 and log.messages['malformed'] == 0

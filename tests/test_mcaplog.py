@@ -1,0 +1,172 @@
+"""The run log: what the recorder writes is what read_run gives back, exactly; truncated
+and foreign files are read as far as they go or refused clearly."""
+import json
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from bus_fixtures import offline, short_profile  # noqa: F401 (fixtures)
+from test_wire import assert_same_fixes
+from gfbench import control
+from gfbench.mcaplog import LogError, LogWriter, read_run
+from gfbench.pipeline import stream
+from gfbench.recorder import Recording
+from gfbench.wire import (Link, gps_message, imu_message, innovation_message, nav_messages,
+                          truth_messages)
+
+TRUTH_EVERY = 10
+N_GARBAGE = 3
+
+
+def bus_traffic(run, res):
+    """(topic, payload) of a whole run as the recorder would receive it: the bench's
+    streams, the nav's answers at their sim times, garbage on imu, the end documents."""
+    links = {}
+
+    def frame(topic, msg):
+        return topic, links.setdefault(topic, Link()).frame(msg)
+
+    start = control.start_document('log-test', run, 'fixed-wing', TRUTH_EVERY, 2000,
+                                   ('nav', 'record'))
+    timed = []                          # (t, order, (topic, payload))
+    k = n_gps = 0
+    for item in stream(run):
+        if item[0] == 'gps':
+            timed.append((item[1]['t_avail_s'], len(timed), frame('gps', gps_message(item[1]))))
+            n_gps += 1
+            continue
+        t = item[1]
+        timed.append((t, len(timed), frame('imu', imu_message(k, t, item[2], n_gps))))
+        if k % TRUTH_EVERY == 0:
+            for topic, msg in zip(('truth', 'truth/hil'), truth_messages(k // TRUTH_EVERY,
+                                                                          run.truth[k])):
+                timed.append((t, len(timed), frame(topic, msg)))
+        k += 1
+    for seq, rec in enumerate(res.states):
+        for topic, msg in zip(('nav/state', 'nav/sigma'), nav_messages(seq, rec)):
+            timed.append((rec['t_s'], len(timed), frame(topic, msg)))
+    for seq, rec in enumerate(res.innovations):
+        timed.append((rec['t_s'] + 0.05, len(timed), frame('nav/innovation',
+                                                             innovation_message(seq, rec))))
+    for i in range(N_GARBAGE):
+        timed.append((10.0 * i, len(timed), ('imu', b'\x01garbage' * (i + 1))))
+    traffic = [('control', control.encode(start))] + [item for *_, item in sorted(timed)]
+    counts = {}
+    for topic, payload in traffic[1:]:
+        counts[topic] = counts.get(topic, 0) + 1
+    counts['imu'] -= N_GARBAGE
+    t_end = float(run.truth['t_s'][-1])
+    for role, streams in (('bench', ('imu', 'gps', 'truth', 'truth/hil')),
+                          ('nav', ('nav/state', 'nav/sigma', 'nav/innovation'))):
+        extra = {'summary': res.summary} if role == 'nav' else {}
+        traffic.append(('control', control.encode(control.end_document(
+            role, 'log-test', t_end, {s: counts[s] for s in streams}, **extra))))
+    return traffic, counts
+
+
+@pytest.fixture(scope='module')
+def recorded(short_profile, tmp_path_factory):
+    run, res = offline(short_profile, 1)
+    traffic, counts = bus_traffic(run, res)
+    path = tmp_path_factory.mktemp('log') / 'run.mcap'
+    out = LogWriter(path)
+    rec = Recording(out, lambda n, t, done: None, lambda text: None)
+    for topic, payload in traffic:
+        rec.handle(topic, payload)
+    assert rec.complete()
+    summary = rec.finish()
+    out.close()
+    return path, run, res, counts, summary
+
+
+def test_read_run_gives_back_what_was_recorded(recorded):
+    path, run, res, counts, summary = recorded
+    log = read_run(path)
+    assert not log.truncated and log.problems == ()
+    assert log.meta['run_id'] == 'log-test' and log.meta['profile_text'] == run.profile.text
+    # doubles on the wire and repr in the JSON: bit-identical records
+    assert log.truth.tobytes() == run.truth[::TRUTH_EVERY].tobytes()
+    assert_same_fixes(log.gps, run.gps[:counts['gps']])
+    assert log.states.tobytes() == res.states.tobytes()
+    assert log.innovations['nu'].tobytes() == res.innovations['nu'].tobytes()
+    assert log.imu_count == len(run.imu) == counts['imu']
+    assert log.nav_summary == json.loads(control.encode(res.summary))
+    m = log.messages
+    # every published message is in the log; the garbage is counted apart
+    assert m['published'] == m['received'] == sum(counts.values()) and m['lost'] == 0
+    assert m['reordered'] == 0
+    assert m['malformed'] == N_GARBAGE == summary['malformed_total']
+
+
+def test_the_log_has_foxglove_tracks_and_run_metadata(recorded):
+    path, run, res, counts, _ = recorded
+    with open(path, 'rb') as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        topics = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        per_topic = {summary.channels[cid].topic: n
+                     for cid, n in summary.statistics.channel_message_counts.items()}
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+    # Foxglove's map panel needs exactly this schema name
+    for topic in ('truth/fix', 'gps/fix', 'nav/fix'):
+        assert topics[topic] == 'foxglove.LocationFix'
+    assert per_topic['truth/fix'] == counts['truth'] and per_topic['nav/fix'] == len(res.states)
+    assert topics['imu'] == 'mavlink.GF_IMU' and topics['gps'] == 'mavlink.HIL_GPS'
+    run_meta = meta['gfbench.run']
+    assert run_meta['profile_text'] == run.profile.text and run_meta['seed'] == '1'
+    assert run_meta['grade'] == 'paper' and run_meta['filter'] == 'fixed-wing'
+    assert 'pymavlink' in run_meta['versions']
+    assert 'malformed_total' in meta['gfbench.bus']
+
+
+def test_a_truncated_log_is_read_as_far_as_it_goes(recorded, tmp_path):
+    path = recorded[0]
+    data = path.read_bytes()
+    full = read_run(path)
+    previous = -1
+    for fraction in (0.3, 0.6, 0.9, 0.999):
+        cut = tmp_path / f'cut{fraction}.mcap'
+        cut.write_bytes(data[:int(len(data) * fraction)])
+        log = read_run(cut)
+        assert log.truncated and any('ends early' in p or 'footer' in p for p in log.problems)
+        # a prefix of what the full file holds, growing with the part kept
+        assert log.states.tobytes() == full.states[:len(log.states)].tobytes()
+        assert previous <= len(log.states) <= len(full.states)
+        previous = len(log.states)
+
+
+def test_files_that_are_no_run_logs_are_refused(recorded, tmp_path):
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'not an mcap file at all')
+    with pytest.raises(LogError, match='junk.mcap: not an MCAP file'):
+        read_run(junk)
+    with pytest.raises(LogError, match='cannot open'):
+        read_run(tmp_path / 'missing.mcap')
+    head = tmp_path / 'head.mcap'
+    head.write_bytes(recorded[0].read_bytes()[:2000])
+    # a file cut before any truth or nav record: nothing to score, say which is missing
+    with pytest.raises(LogError, match=r'head.mcap: not a gfbench run log: no truth'):
+        read_run(head)
+    only_truth = tmp_path / 'only_truth.mcap'
+    out = LogWriter(only_truth)
+    run = recorded[1]
+    out.frame('truth', truth_messages(0, run.truth[0])[0], 0.0, 0)
+    out.close()
+    with pytest.raises(LogError, match='no nav/state, control channel'):
+        read_run(only_truth)
+
+
+def test_nan_in_a_nav_state_reads_back_as_nan(tmp_path, recorded):
+    _, run, res, _, _ = recorded
+    rec = res.states[0].copy()
+    rec['lat_rad'], rec['sigma_v'][1] = np.nan, np.inf
+    out = LogWriter(tmp_path / 'nan.mcap')
+    out.document('control', control.start_document('nan', run, 'paper', 10, 10, ('nav',)), 0.0)
+    out.frame('truth', truth_messages(0, run.truth[0])[0], 0.0, 0)
+    for topic, msg in zip(('nav/state', 'nav/sigma'), nav_messages(0, rec)):
+        out.frame(topic, msg, 0.0, 0)
+    out.close()
+    log = read_run(tmp_path / 'nan.mcap')
+    # JSON has no NaN: the recorder writes null, the reader restores NaN (inf too)
+    assert np.isnan(log.states['lat_rad'][0]) and np.isnan(log.states['sigma_v'][0][1])

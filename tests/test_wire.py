@@ -1,0 +1,229 @@
+"""MAVLink wire format: every record round-trips bit-exact (doubles) or at its stated
+resolution (HIL messages), and malformed samples are classified."""
+import numpy as np
+import pytest
+
+from bench.profile import GpsSpec
+from bench.sensors import GPS_DTYPE, GpsReceiver, gps_fixes
+from bench.truth import TRUTH_DTYPE
+from gfbench.integrity import BusHealth, SeqTracker
+from gfbench.mavdialect import dialect
+from gfbench.wire import (MAX_SENSORS, STREAMS, FrameDecoder, GpsContext, Link, MalformedFrame,
+                          WireError, gps_fix, gps_message, imu_message, imu_sample,
+                          innovation_message, innovation_record, message_id, nav_messages,
+                          nav_record, truth_messages, truth_record)
+from nav.filter import INNOVATION_DTYPE, nav_dtype
+from nav.sensor_spec import G0
+
+RNG = np.random.default_rng(20260613)
+
+
+def over_the_wire(msg, name):
+    """msg packed into a frame and parsed back, as a receiver of stream name would."""
+    return FrameDecoder().decode(Link().frame(msg), message_id(STREAMS[name]))
+
+
+def awkward_doubles(n):
+    """Doubles that float32 or a decimal print would not keep: all mantissa bits set,
+    tiny, huge, negative zero."""
+    x = RNG.normal(0, 10, n) * (1 + 2 ** -52)
+    x[:4] = [1e-300, -2.2250738585072014e-308, 1.7976931348623157e308, -0.0][:min(n, 4)]
+    return x
+
+
+def random_truth(n):
+    rec = np.zeros(n, TRUTH_DTYPE)
+    rec['t_s'] = np.arange(n) / 100.0
+    rec['lat_rad'] = RNG.uniform(-1.5, 1.5, n)
+    rec['lon_rad'] = RNG.uniform(-np.pi, np.pi, n)
+    rec['h_m'] = RNG.uniform(-100, 12000, n)
+    rec['v_n'] = RNG.normal(0, 60, (n, 3))
+    q = RNG.normal(size=(n, 4))
+    rec['q_nb'] = q / np.linalg.norm(q, axis=1, keepdims=True)
+    rec['omega_ib_b'] = RNG.normal(0, 0.3, (n, 3))
+    rec['omega_dot_ib_b'] = RNG.normal(0, 1, (n, 3))
+    rec['f_b'] = RNG.normal(0, 10, (n, 3))
+    rec['on_ground'] = RNG.random(n) < 0.5
+    return rec
+
+
+@pytest.mark.parametrize('m', [6, MAX_SENSORS])
+def test_imu_round_trip_is_bit_exact(m):
+    A = awkward_doubles(m)
+    s = imu_sample(over_the_wire(imu_message(123456, 1234.56, A, 1234), 'imu'))
+    # doubles on the wire: every bit of the outputs survives (float32 would cost ~0.1 ug,
+    # which ruins a gyro-free attitude)
+    assert s.A.tobytes() == A.tobytes()
+    assert (s.t_s, s.seq, s.gps_before) == (1234.56, 123456, 1234)
+
+
+def test_imu_holds_at_most_12_sensors():
+    with pytest.raises(WireError, match='at most 12'):
+        imu_message(0, 0.0, np.zeros(MAX_SENSORS + 1), 0)
+
+
+def test_truth_round_trip_is_bit_exact():
+    for rec in random_truth(50):
+        back = truth_record(over_the_wire(truth_messages(7, rec)[0], 'truth'))
+        # GF_TRUTH is the full record in doubles: scoring needs it unrounded
+        assert back.tobytes() == rec.tobytes()
+
+
+def test_hil_state_quaternion_at_its_resolution():
+    for rec in random_truth(50):
+        m = over_the_wire(truth_messages(7, rec)[1], 'truth/hil')
+        # the int fields are rounded to their unit: half a unit at most (1e-7 deg, 1 mm,
+        # 1 cm/s, 1 mG); the float32 ones carry 24 bits
+        assert abs(m.lat / 1e7 - np.degrees(rec['lat_rad'])) <= 0.5e-7 * (1 + 1e-9)
+        assert abs(m.lon / 1e7 - np.degrees(rec['lon_rad'])) <= 0.5e-7 * (1 + 1e-9)
+        assert abs(m.alt / 1e3 - rec['h_m']) <= 0.5e-3 + 1e-9
+        v = np.array([m.vx, m.vy, m.vz]) / 100
+        inside = np.abs(rec['v_n']) < 327.67
+        assert np.all(np.abs(v - rec['v_n'])[inside] <= 0.005 + 1e-12)
+        # beyond int16 the velocity saturates (this message is informative only)
+        assert np.all(np.abs(v[~inside]) == pytest.approx(327.67, abs=0.01))
+        acc = np.array([m.xacc, m.yacc, m.zacc])
+        assert np.all(np.abs(acc - 1e3 * rec['f_b'] / G0) <= 0.5 + 1e-9)
+        np.testing.assert_allclose(m.attitude_quaternion, rec['q_nb'], rtol=0, atol=6e-8)
+        np.testing.assert_allclose([m.rollspeed, m.pitchspeed, m.yawspeed], rec['omega_ib_b'],
+                                   rtol=6e-8, atol=1e-30)
+        assert m.time_usec == round(rec['t_s'] * 1e6)
+
+
+def assert_same_fixes(got, expected):
+    """Bit for bit, except that HIL_GPS's integers carry no sign of zero: a velocity the
+    receiver rounded to -0.0 comes back +0.0 (the same number, the same fix)."""
+    assert np.array_equal(got, expected)
+    positive_zero = got.copy()
+    for name in expected.dtype.names:
+        positive_zero[name] = expected[name] + 0.0
+    assert got.tobytes() == positive_zero.tobytes()
+
+
+@pytest.mark.parametrize('imu_rate, gps_rate, latency', [(100.0, 1.0, 0.0), (100.0, 5.0, 0.2),
+                                                         (300.0, 30.0, 0.0)])
+def test_gps_fixes_cross_the_bus_bit_identical(imu_rate, gps_rate, latency):
+    """bench.sensors rounds fixes to the HIL_GPS resolution; decoding inverts exactly that.
+    300 Hz: times of validity that are no whole microsecond (t = k / 300)."""
+    n = 3001
+    truth = random_truth(n)
+    truth['t_s'] = np.arange(n) / imu_rate
+    truth['v_n'] = RNG.normal(0, 80, (n, 3))
+    truth['v_n'][::7] = 0.0             # parked: noise alone, some rounded to -0.0
+    fixes = gps_fixes(truth, GpsSpec(gps_rate, latency, ()), GpsReceiver(), RNG, imu_rate)
+    r = GpsReceiver()
+    ctx = GpsContext(imu_rate, latency, r.sigma_lat_rad, r.sigma_lon_rad, r.sigma_h_m,
+                     r.sigma_v_mps)
+    back = np.array([gps_fix(over_the_wire(gps_message(f), 'gps'), ctx) for f in fixes])
+    # every field, every bit: the nav gets the same fix over the bus as offline
+    assert_same_fixes(back, fixes)
+
+
+def test_gps_velocity_beyond_int16_is_refused():
+    fix = np.zeros((), GPS_DTYPE)
+    fix['v_n'] = (400.0, 0.0, 0.0)
+    # a saturated fix would be a wrong measurement: refuse it, naming the field
+    with pytest.raises(WireError, match='GPS velocity'):
+        gps_message(fix)
+
+
+@pytest.mark.parametrize('m', [6, MAX_SENSORS])
+def test_nav_state_round_trip_is_bit_exact(m):
+    dt = nav_dtype(m)
+    rec = np.zeros((), dt)
+    for name in dt.names:
+        if name != 'aligning':
+            rec[name] = awkward_doubles(max(int(np.prod(dt[name].shape)), 1)).reshape(dt[name].shape)
+    rec['aligning'] = True
+    state, sigma = nav_messages(42, rec)
+    back = nav_record(over_the_wire(state, 'nav/state'), over_the_wire(sigma, 'nav/sigma'))
+    # the solution and its sigmas in doubles: bus and offline nav outputs compare as is
+    assert back.dtype == dt and back.tobytes() == rec.tobytes()
+
+
+def test_nav_state_and_sigma_must_match():
+    rec = np.zeros((), nav_dtype(6))
+    state, _ = nav_messages(1, rec)
+    _, sigma = nav_messages(2, rec)
+    with pytest.raises(WireError, match='does not belong'):
+        nav_record(state, sigma)
+
+
+def test_innovation_round_trip():
+    rec = np.zeros((), INNOVATION_DTYPE)
+    M = RNG.normal(size=(6, 6))
+    rec['S'] = M @ M.T * (1 + 2 ** -52) + np.diag(RNG.uniform(1, 2, 6))
+    rec['nu'], rec['nis'], rec['accepted'] = awkward_doubles(6), 7.25, True
+    back = innovation_record(over_the_wire(innovation_message(3, rec), 'nav/innovation'))
+    # S travels as its upper triangle and comes back as the full symmetric matrix
+    S = np.triu(rec['S']) + np.triu(rec['S'], 1).T
+    assert back['S'].tobytes() == S.tobytes()
+    assert back['nu'].tobytes() == rec['nu'].tobytes()
+    assert (back['t_s'], back['nis'], back['accepted']) == (rec['t_s'], 7.25, True)
+
+
+def test_every_dialect_message_fits_a_frame():
+    d = dialect()
+    for name in ('GF_IMU', 'GF_TRUTH', 'GF_NAV_STATE', 'GF_NAV_SIGMA', 'GF_NAV_INNOVATION'):
+        # MAVLink 2 payloads are at most 255 bytes
+        assert d.mavlink_map[message_id(name)].unpacker.size <= 255, name
+
+
+def frame_with_id(msg_id, payload=b'\x01' * 8, seq=0):
+    """A well-formed MAVLink 2 frame of any message id (CRC with a made-up CRC_EXTRA)."""
+    from pymavlink.generator.mavcrc import x25crc
+    header = bytes([0xFD, len(payload), 0, 0, seq, 1, 1, msg_id & 0xFF, (msg_id >> 8) & 0xFF,
+                    msg_id >> 16])
+    crc = x25crc(header[1:] + payload + bytes([42])).crc
+    return header + payload + crc.to_bytes(2, 'little')
+
+
+def test_malformed_samples_are_classified_and_counted():
+    good = Link().frame(imu_message(0, 0.0, np.ones(6), 0))
+    bad_crc = bytearray(good)
+    bad_crc[20] ^= 0x55
+    samples = {
+        'garbage': [RNG.bytes(n) for n in (1, 30, 200)] + [b'\xfe' + good[1:],  # MAVLink 1 marker
+                                                           good + b'\x00'],      # trailing byte
+        'bad_crc': [bytes(bad_crc)],
+        'unknown_id': [frame_with_id(99999)],
+        'truncated': [good[:-3], good[:5], b''],
+        'unexpected': [Link().frame(gps_message(np.zeros((), GPS_DTYPE)))],
+    }
+    samples['garbage'] = [s for s in samples['garbage'] if s[:1] != b'\xfd']   # random: not a frame
+    decoder, health = FrameDecoder(), BusHealth(log=lambda msg: None)
+    expect = message_id('GF_IMU')
+    for kind, payloads in samples.items():
+        for p in payloads:
+            with pytest.raises(MalformedFrame) as err:
+                decoder.decode(p, expect)
+            assert err.value.kind == kind, (kind, p[:12], err.value)
+            health.bad('imu', err.value)
+    # a good frame after all that still parses: no state is carried from bad samples
+    assert decoder.decode(good, expect).seq == 0
+    counts = health.summary()['malformed']
+    assert counts == {kind: len(p) for kind, p in samples.items()}
+
+
+def test_sequence_tracking_unwraps_8_bit_and_spots_gaps_and_reordering():
+    t = SeqTracker(bits=8)
+    seen = [t.observe(i % 256)[0] for i in range(600)]
+    # 600 in a row across two wraps: absolute indices, nothing missing
+    assert seen == list(range(600)) and t.missing == 0 and t.reordered == 0
+    t.observe(610 % 256)                # 600 .. 609 lost
+    index, late = t.observe(605 % 256)  # one of them arrives late
+    assert (index, late) == (605, True)
+    assert t.missing == 9 and t.reordered == 1
+
+
+def test_the_dialect_is_generated_at_first_use(tmp_path, monkeypatch):
+    from gfbench import mavdialect
+    monkeypatch.setattr(mavdialect, 'CACHE_DIR', tmp_path)
+    (tmp_path / 'gfbench_0123456789ab.py').write_text('# a stale generation')
+    pyc = mavdialect.ensure_generated()
+    # generated from the XML (with common.xml's tree) and compiled, the stale one gone
+    assert pyc.parent == tmp_path and pyc.is_file()
+    assert sorted(p.suffix for p in tmp_path.iterdir()) == ['.py', '.pyc']
+    mtime = pyc.stat().st_mtime_ns
+    assert mavdialect.ensure_generated() == pyc and pyc.stat().st_mtime_ns == mtime
+    assert 'MAVLINK_MSG_ID_GF_IMU = 54000' in pyc.with_name(pyc.name.split('.')[0] + '.py').read_text()
