@@ -6,7 +6,8 @@ measured, what it is compared with, and the target the issues set.
 import time
 
 from bench.profile import DEFAULT_PROFILE, load_profile
-from bench.truth import bare_stepping_s, fly
+from bench.truth import bare_stepping_s
+from gfbench.flybench import fly_wall_time
 
 # Baselines measured on this kind of machine (2 cores), from /work/shared/FACTS.md.
 FILTER_BASELINES = ("plain per-step numpy 18-state GF-INS ~5,800 steps/s; "
@@ -57,7 +58,7 @@ def montecarlo_runs(profile, runs=20):
              f"{steps / 5800 / cores:.0f} s", f"target <= 60 s for {runs} x 10 min")]
 
 
-BENCHMARKS = [truth_and_sensors, filter_speed, montecarlo_runs]
+BENCHMARKS = [truth_and_sensors, filter_speed, fly_wall_time, montecarlo_runs]
 
 
 def run_all(profile_name=DEFAULT_PROFILE, out=print):
