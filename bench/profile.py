@@ -133,6 +133,13 @@ def load_profile(name_or_path):
         text = path.read_text(encoding='utf-8')
     except OSError as e:
         raise ProfileError(f"{path}: cannot read the profile: {e.strerror}") from None
+    return parse_profile(text, path)
+
+
+def parse_profile(text, path):
+    """A Profile from TOML text; `path` names it in messages and must end in <name>.toml
+    (a profile received over the bus keeps the path it was loaded from)."""
+    path = Path(path)
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

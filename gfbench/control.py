@@ -17,14 +17,13 @@ import json
 import math
 import platform
 import subprocess
-import tempfile
 from dataclasses import dataclass
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
 
-from bench.profile import load_profile
+from bench.profile import parse_profile
 from nav.mechanisation import NavState
 from nav.runner import AirStart, GroundStart
 
@@ -170,11 +169,7 @@ def gps_context(start_doc):
 
 
 def profile_from_text(text, name):
-    """A Profile from its TOML text. bench.profile reads files only, and checks that the
-    name matches the file name, so the text goes through a temporary <name>.toml."""
+    """A Profile from its TOML text, as sent in a start document."""
     if not isinstance(name, str) or not name or Path(name).name != name:
         raise ControlError(f"profile name {name!r}: expected a plain file stem")
-    with tempfile.TemporaryDirectory(prefix='gfbench-profile-') as tmp:
-        path = Path(tmp) / f'{name}.toml'
-        path.write_text(text, encoding='utf-8')
-        return load_profile(path)
+    return parse_profile(text, f'{name}.toml')
