@@ -140,7 +140,9 @@ class GfIns:
             self.rejected += 1
             self._reject_streak += 1
         prev, self._prev_fix = self._prev_fix, fix
-        if (not accepted and self._reject_streak >= self.cfg.realign_after_rejections
+        # the paper's filter has no re-alignment: `paper` mode shows what it does alone
+        if (self.cfg.mode != "paper" and not accepted
+                and self._reject_streak >= self.cfg.realign_after_rejections
                 and prev is not None and fix['t_s'] - prev['t_s'] <= 1.5
                 and np.hypot(*fix['v_n'][:2]) >= self.cfg.realign_min_speed_mps):
             x = self._realign(prev, fix)
