@@ -295,7 +295,7 @@ def run(args):
     def body():
         if len(args.logs) > 2:
             raise UsageError(f"review takes one or two logs, got {len(args.logs)}")
-        labels = ['A', 'B'] if len(args.logs) == 2 else [Path(args.logs[0]).stem]
+        labels = ['A', 'B'] if len(args.logs) == 2 else ['run']   # short: legends stay inside the axes
         runs = [reviewed(read_run(p), label, args.settle_s) for p, label in zip(args.logs, labels)]
         first = Path(args.logs[0])
         out = args.out or first.with_name(f"{first.stem}-review")
