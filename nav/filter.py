@@ -66,7 +66,7 @@ class GfIns:
         self._recent_nis = deque(maxlen=cfg.divergence_window_fixes)
         self._reject_streak = 0
         self._prev_fix = None
-        self._bias_P_accepted = self.P[DB, DB].copy()   # the bias block at the last good fix
+        self._bias_accepted = (self.ins.b.copy(), self.P[DB, DB].copy())   # at the last good fix
         self._recent_f_b = deque(maxlen=int(round(1.0 / cfg.epoch_s)))  # block means, last 1 s
         self.rejected = 0
         self.realignments = []              # (t, reason) of each re-alignment from GPS
@@ -135,7 +135,8 @@ class GfIns:
             u = kalman.update(x, self.P, z, H, R)
             x, self.P = x + u.dx, u.P
             self._reject_streak = 0
-            self._bias_P_accepted = self.P[DB, DB].copy()
+            # biases as corrected by this fix (the epoch's feedback removes x[DB])
+            self._bias_accepted = (self.ins.b - x[DB], self.P[DB, DB].copy())
         else:
             self.rejected += 1
             self._reject_streak += 1
@@ -162,21 +163,23 @@ class GfIns:
 
     def _realign(self, prev, fix):
         """Rebuild the solution from GPS (nav.realign) and restart the covariance. The bias
-        estimates are kept with the uncertainty they had at the last accepted fix: the
-        outage inflated it through the random-walk model, and a re-alignment's attitude
-        errors would otherwise be absorbed into the biases. Returns the zero error state."""
+        estimates and their uncertainty go back to those of the last accepted fix: while
+        the attitude was lost, the pseudo-measurements pushed its errors into the biases
+        (a J1 combination a few mg off runs the rate away within a second of re-aligning).
+        Returns the zero error state."""
         cfg, ins = self.cfg, self.ins
         C_nb, omega_nb_n = realign.from_gps(np.mean(self._recent_f_b, 0), prev, fix)
         lat, h = float(fix['lat_rad']), float(fix['h_m'])
         omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, fix['v_n'])
         dt_fix = ins.t - float(fix['t_s'])          # the fix is this old (latency)
+        bias, bias_P = self._bias_accepted
         ins.set_state(NavState(ins.t, lat + fix['v_n'][0] * dt_fix / earth.radii(lat)[1], float(fix['lon_rad']),
                                h - fix['v_n'][2] * dt_fix, np.array(fix['v_n'], float),
-                               quat_from_mat(C_nb), C_nb.T @ (omega_in + omega_nb_n), ins.b))
+                               quat_from_mat(C_nb), C_nb.T @ (omega_in + omega_nb_n), bias))
         self.P = initial_covariance(self.array, [fix['sigma_lat_rad'], fix['sigma_lon_rad'], fix['sigma_h_m']],
                                     fix['sigma_v_mps'], cfg.realign_sigma_tilt_rad,
                                     cfg.realign_sigma_heading_rad, cfg.realign_sigma_rate_radps, 0.0)
-        self.P[DB, DB] = self._bias_P_accepted
+        self.P[DB, DB] = bias_P
         self._reject_streak = 0
         self._recent_nis.clear()
         self.realignments.append((ins.t, f"{self.cfg.realign_after_rejections} GPS fixes in a row "

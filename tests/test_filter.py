@@ -183,9 +183,10 @@ def test_triad_recovers_the_attitude_exactly():
         assert np.allclose(triad(f_b, f_n, heading), C_nb, atol=1e-12)
 
 
-def test_gps_outage_is_reported_and_realigned():
+def test_gps_outage_is_reported_and_survived():
     """The gyro-free INS cannot bridge the 30 s outage (the angular random walk of the
-    integrated rate), so the filter must say so, and re-align from GPS afterwards."""
+    integrated rate), so the filter must say so, re-align from GPS afterwards and be back
+    to normal accuracy."""
     profile = load_profile("c172x-gps-outage-turns")
     run, res = run_seed(profile, 1)
     summ = res.summary
@@ -195,3 +196,10 @@ def test_gps_outage_is_reported_and_realigned():
     # re-alignment only once GPS is back, and every rejected fix is counted
     assert summ["realignments"] >= 1 and all(t >= end for t in summ["realigned_at_s"])
     assert summ["rejected"] == int((~res.innovations['accepted']).sum()) > 0
+    ch, T = errors(run, res)
+    late = T['t_s'] >= T['t_s'][-1] - 60.0
+    # the last minute, long after the recovery: as good as an uninterrupted flight (the
+    # default profile's bounds: 10 m horizontal, 3 deg attitude)
+    e_r = ch["pos"][0][late]
+    assert np.sqrt(np.mean(np.sum(e_r[:, :2] ** 2, 1))) < 10.0
+    assert np.degrees(np.sqrt(np.mean(ch["att"][0][late] ** 2, 0))).max() < 3.0
