@@ -66,6 +66,7 @@ class GfIns:
         self._recent_nis = deque(maxlen=cfg.divergence_window_fixes)
         self._reject_streak = 0
         self._prev_fix = None
+        self._A_prev = None                   # the previous block's mean outputs
         self._bias_accepted = (self.ins.b.copy(), self.P[DB, DB].copy())   # at the last good fix
         self._recent_f_b = deque(maxlen=int(round(1.0 / cfg.epoch_s)))  # block means, last 1 s
         self.rejected = 0
@@ -99,10 +100,16 @@ class GfIns:
             self._check_motion(block)
         f_n = ins.run(block, self.dt)
         self._recent_f_b.append(ins.f_b_mean)
+        A_mean = block.mean(0)
         C_nb = ins.C_nb
         F = system_matrix(self.array, ins.lat, ins.h, ins.v_n, C_nb, f_n, ins.omega_ib_b)
         Phi, Qd = kalman.discretise(F, noise_matrix(self.array, C_nb), self.Q, cfg.epoch_s)
         self.P = kalman.predict(self.P, Phi, Qd)
+        if self._A_prev is not None:
+            # eq. (23) lumps the scale factor into the bias: b_j = dbr_j + dsr_j A_j, so a
+            # change of A_j moves b_j by dsr_j dA_j, unknown with the datasheet's sigma
+            self.P[DB, DB] += np.diag((cfg.sensor.scale_factor * (A_mean - self._A_prev)) ** 2)
+        self._A_prev = A_mean
         self._epochs += 1
         self._remember()
         x = np.zeros(self.n)
