@@ -15,8 +15,10 @@ from dataclasses import dataclass
 from bench.profile import GRADES, load_profile
 from gfbench import control, flow
 from gfbench.bus import declare_publisher
+from gfbench.env import env
 from gfbench.pipeline import nav_config, simulate, stream
 from gfbench.proc import add_process_arguments, run_process, stderr_log
+from gfbench.realtime import Pacer
 from gfbench.wire import Link, gps_message, imu_message, truth_messages
 from nav.config import MODES
 
@@ -32,6 +34,7 @@ class BenchOptions:
     truth_rate_hz: float = DEFAULT_TRUTH_RATE_HZ
     window: int = flow.DEFAULT_WINDOW
     consumers: tuple[str, ...] = ('nav', 'record')
+    realtime: bool = False              # pace the IMU samples at the wall-clock rate
 
 
 def truth_every(profile, truth_rate_hz):
@@ -57,6 +60,9 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
         credits.wait_for_consumers(log=log)
         doc = control.start_document(keys.run_id, run, cfg.mode, every, opts.window,
                                      opts.consumers)
+        pacer = Pacer(doc['t_s']) if opts.realtime else None
+        if pacer:
+            doc['realtime'] = pacer.document()
         control_pub.put(control.encode(doc))
         counts = dict.fromkeys(BENCH_STREAMS, 0)
         imu, gps, truth, hil = (pubs[name].put for name in BENCH_STREAMS)
@@ -68,6 +74,8 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
                 counts['gps'] += 1
                 continue
             credits.wait(k)
+            if pacer:
+                pacer.wait(item[1])
             imu(imu_link.frame(imu_message(k, item[1], item[2], counts['gps'])))
             if k % every == 0:
                 full, lossy = truth_messages(counts['truth'], run.truth[k])
@@ -87,8 +95,11 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
 
 
 def add_arguments(p):
-    p.add_argument('profile', help='a bundled profile name or a path to a .toml file')
-    p.add_argument('--seed', type=int, required=True)
+    p.add_argument('profile', nargs='?' if env('PROFILE') else None, default=env('PROFILE'),
+                   help='a bundled profile name or a path to a .toml file '
+                        '(default $GFBENCH_PROFILE)')
+    p.add_argument('--seed', type=int, required=env('SEED') is None, default=env('SEED'),
+                   help='random seed of the sensors (default $GFBENCH_SEED)')
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
     p.add_argument('--filter', choices=MODES, dest='filter_mode', help='filter mode (default: nav '
                    'defaults), recorded in the start document for the nav')
@@ -99,6 +110,8 @@ def add_arguments(p):
     p.add_argument('--consumers', default='nav,record', type=_roles,
                    help='roles that must join and ack before and while publishing '
                         '(default nav,record)')
+    p.add_argument('--realtime', action='store_true',
+                   help='publish at the wall-clock rate (default: as fast as the nav takes it)')
     add_process_arguments(p)
 
 
@@ -113,7 +126,7 @@ def _roles(text):
 
 def run(args):
     opts = BenchOptions(args.seed, args.grade, args.filter_mode, args.truth_rate, args.window,
-                        args.consumers)
+                        args.consumers, args.realtime)
 
     def body(session, keys, log):
         counts = publish_run(session, keys, load_profile(args.profile), opts, log)

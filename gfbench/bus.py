@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import zenoh
 
+from .env import env, env_list
 from .wire import STREAMS
 
 MODES = ('client', 'peer', 'router')
@@ -43,6 +44,7 @@ class BusConfig:
     mode: str = 'client'
     connect: tuple[str, ...] = (DEFAULT_ENDPOINT,)
     listen: tuple[str, ...] = ()
+    config_file: str | None = None      # a zenoh JSON5 config (auth, TLS, access control)
 
     def __post_init__(self):
         if self.mode not in MODES:
@@ -55,12 +57,20 @@ class BusConfig:
                            f"{DEFAULT_ENDPOINT})")
 
     def zenoh_config(self):
-        c = zenoh.Config()
+        """The config file's settings, with our mode, endpoints and scouting on top."""
+        c = zenoh.Config() if self.config_file is None else _config_file(self.config_file)
         c.insert_json5('mode', json.dumps(self.mode))
         c.insert_json5('scouting/multicast/enabled', 'false')
         c.insert_json5('connect/endpoints', json.dumps(list(self.connect)))
         c.insert_json5('listen/endpoints', json.dumps(list(self.listen)))
         return c
+
+
+def _config_file(path):
+    try:
+        return zenoh.Config.from_file(str(path))
+    except (zenoh.ZError, OSError) as e:
+        raise BusError(f"zenoh config {path}: {e}") from None
 
 
 def open_session(cfg: BusConfig):
@@ -78,8 +88,8 @@ def free_local_endpoint():
         return f"tcp/127.0.0.1:{sock.getsockname()[1]}"
 
 
-def router_config(listen):
-    return BusConfig(mode='router', connect=(), listen=tuple(listen))
+def router_config(listen, config_file=None):
+    return BusConfig(mode='router', connect=(), listen=tuple(listen), config_file=config_file)
 
 
 def check_run_id(run_id):
@@ -167,15 +177,25 @@ def declare_publisher(session, key):
 def add_bus_arguments(parser):
     g = parser.add_argument_group('bus')
     g.add_argument('--connect', action='append', metavar='ENDPOINT',
-                   help=f'zenoh endpoint to connect to (repeatable; default {DEFAULT_ENDPOINT})')
+                   help='zenoh endpoint to connect to (repeatable; default $GFBENCH_CONNECT, '
+                        f'comma-separated, or {DEFAULT_ENDPOINT})')
+    add_config_argument(g)
     g.add_argument('--mode', choices=('client', 'peer'), default='client',
                    help='zenoh session mode (default client: through a router)')
-    g.add_argument('--run-id', required=True, type=run_id_argument,
-                   help='the run: keys live under gfbench/<run-id>/')
+    g.add_argument('--run-id', required=env('RUN_ID') is None, default=env('RUN_ID'),
+                   type=run_id_argument,
+                   help='the run: keys live under gfbench/<run-id>/ (default $GFBENCH_RUN_ID)')
+
+
+def add_config_argument(parser):
+    parser.add_argument('--config', default=env('CONFIG'), metavar='FILE.json5',
+                        help="a zenoh config file (user/password, TLS, access control) under "
+                             "gfbench's mode and endpoints (default $GFBENCH_CONFIG)")
 
 
 def bus_config(args):
-    return BusConfig(mode=args.mode, connect=tuple(args.connect or (DEFAULT_ENDPOINT,)))
+    connect = args.connect or env_list('CONNECT') or (DEFAULT_ENDPOINT,)
+    return BusConfig(mode=args.mode, connect=tuple(connect), config_file=args.config)
 
 
 def run_id_argument(text):

@@ -30,8 +30,8 @@ from bench.publisher import DEFAULT_TRUTH_RATE_HZ, truth_every
 from nav.config import MODES
 
 from . import control, score
-from .bus import (BusConfig, BusError, RunKeys, check_run_id, free_local_endpoint,
-                  open_session, router_config, run_id_argument)
+from .bus import (BusConfig, BusError, RunKeys, add_config_argument, check_run_id,
+                  free_local_endpoint, open_session, router_config, run_id_argument)
 from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
 from .clierrors import guarded
 from .mavdialect import ensure_generated
@@ -64,6 +64,8 @@ class FlyOptions:
     window: int = DEFAULT_WINDOW
     verbose: bool = False               # echo the children's stderr
     progress: bool | None = None        # None: a bar on a terminal, plain lines otherwise
+    config: str | None = None           # zenoh client config of this process and its children
+    realtime: bool = False              # the bench publishes at the wall-clock rate
 
 
 @dataclass(frozen=True)
@@ -99,7 +101,7 @@ def fly(opts: FlyOptions, err=sys.stderr):
     router = None if opts.connect else open_session(router_config(endpoints))
     children = []
     try:
-        with open_session(BusConfig(connect=endpoints)) as session:
+        with open_session(BusConfig(connect=endpoints, config_file=opts.config)) as session:
             watch = _Watch(session, keys, _Progress(err, opts), opts.verbose)
             for role in ROLES:
                 children.append(_Child(role, _command(role, profile, opts, keys, endpoints,
@@ -129,6 +131,7 @@ def _command(role, profile, opts, keys, endpoints, mcap):
     args = [sys.executable, '-m', PROCESS_MODULES[role], '--run-id', keys.run_id, '--lifeline']
     for e in endpoints:
         args += ['--connect', e]
+    args += ['--config', opts.config] if opts.config else []
     if role == 'record':
         args += ['--out', str(mcap)]
     elif role == 'bench':
@@ -136,6 +139,7 @@ def _command(role, profile, opts, keys, endpoints, mcap):
                  '--window', str(opts.window)]
         args += ['--grade', opts.grade] if opts.grade else []
         args += ['--filter', opts.mode] if opts.mode else []
+        args += ['--realtime'] if opts.realtime else []
     return args
 
 
@@ -304,11 +308,14 @@ def add_arguments(p):
                    help='the MCAP to write (default logs/<run-id>.mcap)')
     p.add_argument('--connect', action='append', metavar='ENDPOINT',
                    help='use this zenoh router instead of an embedded one (repeatable)')
+    add_config_argument(p)
     p.add_argument('--run-id', type=run_id_argument, help='the run id (default: made up)')
     p.add_argument('--truth-rate', type=float, default=DEFAULT_TRUTH_RATE_HZ, metavar='HZ',
                    help=f'truth publication rate (default {DEFAULT_TRUTH_RATE_HZ:g} Hz)')
     p.add_argument('--window', type=int, default=DEFAULT_WINDOW, metavar='SAMPLES',
                    help=f'flow-control window in IMU samples (default {DEFAULT_WINDOW})')
+    p.add_argument('--realtime', action='store_true',
+                   help='fly at the wall-clock rate; the nav reports its latency')
     p.add_argument('--json', action='store_true', help='print the score document as JSON')
     p.add_argument('--verbose', action='store_true', help="show the processes' own messages")
 
@@ -316,7 +323,7 @@ def add_arguments(p):
 def run(args):
     opts = FlyOptions(args.profile, args.seed, args.grade, args.filter_mode, args.out,
                       tuple(args.connect or ()), args.run_id, args.truth_rate, args.window,
-                      args.verbose)
+                      args.verbose, config=args.config, realtime=args.realtime)
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         return guarded('fly', lambda: _report(fly(opts), args.json))

@@ -26,6 +26,7 @@ from .flow import Acker, Presence
 from .integrity import BusHealth
 from .pipeline import nav_config
 from .proc import add_process_arguments, run_process, stderr_log
+from .realtime import Deadlines, summary_line
 from .wire import (FrameDecoder, Link, MalformedFrame, gps_fix, imu_sample, innovation_message,
                    message_id, nav_messages)
 
@@ -54,6 +55,7 @@ class NavFeed:
         self.t_s = None
         self.published = dict.fromkeys(NAV_STREAMS, 0)
         self.bench_end = None
+        self.deadlines = None       # realtime.Deadlines of a real-time run
 
     @property
     def ending(self):
@@ -86,6 +88,8 @@ class NavFeed:
         cfg = nav_config(profile, d['grade'], d['filter'])
         self.runner = NavRunner(cfg, imu_array(profile.imu), profile.imu.rate_hz, start.nav_start)
         self.gps_context = start.gps_context
+        if d.get('realtime'):
+            self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
         self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {d['grade']} "
                  f"sensors, {cfg.mode} filter, {d['imu_samples']} IMU samples")
         early, self.early = self.early, []
@@ -104,6 +108,8 @@ class NavFeed:
                 self.log(f"IMU sample {sample.seq} arrived after later ones: dropped")
                 return
             self.held.append(sample)
+            if self.deadlines:
+                self.deadlines.received(sample.seq)
         else:
             index = self.health.observe('gps', msg.get_seq(), bits=8)[0]
             if index < self.next_fix:
@@ -135,6 +141,8 @@ class NavFeed:
                              f"({len(self.held)} samples held)")
             self.next_fix = max(self.next_fix, sample.gps_before)
             runner.on_imu(sample.t_s, sample.A)
+            if self.deadlines:
+                self.deadlines.processed(sample.seq, sample.t_s)
             self.held.popleft()
             self.consumed += 1
             self.t_s = sample.t_s
@@ -172,7 +180,8 @@ class NavFeed:
         return control.end_document(ROLE, self.start.doc['run_id'], self.t_s,
                                     dict(self.published), summary=self.runner.results()[2],
                                     consumed=self.consumed,
-                                    bus=self.health.summary(self.bench_end['published']))
+                                    bus=self.health.summary(self.bench_end['published']),
+                                    realtime=self.deadlines and self.deadlines.summary())
 
 
 class NavNode:
@@ -230,6 +239,8 @@ def run(args):
         doc = NavNode(session, keys, log).run()
         log(f"done: {doc['consumed']} IMU samples, {doc['summary'].get('fixes', 0)} fixes, "
             f"{doc['bus']['malformed_total']} malformed samples skipped")
+        if doc['realtime']:
+            log(summary_line(doc['realtime']))
     return run_process(ROLE, args, body)
 
 

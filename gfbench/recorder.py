@@ -16,6 +16,7 @@ from pathlib import Path
 
 from . import control
 from .bus import Inbox
+from .env import env
 from .flow import Acker, Presence, parse_ack
 from .integrity import BusHealth
 from .mcaplog import LogWriter, sigma_enu_m
@@ -205,8 +206,8 @@ class Recorder:
 
 
 def add_arguments(p):
-    p.add_argument('--out', required=True, type=Path, metavar='FILE.mcap',
-                   help='the MCAP file to write')
+    p.add_argument('--out', required=env('OUT') is None, default=env('OUT'), type=Path,
+                   metavar='FILE.mcap', help='the MCAP file to write (default $GFBENCH_OUT)')
     add_process_arguments(p)
 
 

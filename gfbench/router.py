@@ -5,13 +5,14 @@ import signal
 import sys
 import threading
 
-from .bus import DEFAULT_ENDPOINT, open_session, router_config
+from .bus import DEFAULT_ENDPOINT, add_config_argument, open_session, router_config
+from .env import env_list
 from .proc import stderr_log
 
 
-def serve(listen, stop):
+def serve(listen, stop, config_file=None):
     """Route on the listen endpoints until stop is set."""
-    with open_session(router_config(listen)):
+    with open_session(router_config(listen, config_file)):
         stderr_log('router')(f"listening on {', '.join(listen)}")
         while not stop.wait(0.5):      # wake now and then: signal handlers run between waits
             pass
@@ -19,14 +20,16 @@ def serve(listen, stop):
 
 def add_arguments(p):
     p.add_argument('--listen', action='append', metavar='ENDPOINT',
-                   help=f'endpoint to listen on (repeatable; default {DEFAULT_ENDPOINT})')
+                   help='endpoint to listen on (repeatable; default $GFBENCH_LISTEN, '
+                        f'comma-separated, or {DEFAULT_ENDPOINT})')
+    add_config_argument(p)
 
 
 def run(args):
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    serve(tuple(args.listen or (DEFAULT_ENDPOINT,)), stop)
+    serve(tuple(args.listen or env_list('LISTEN') or (DEFAULT_ENDPOINT,)), stop, args.config)
     return 0
 
 

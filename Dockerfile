@@ -1,0 +1,16 @@
+# One image for every gfbench role (router, bench, nav, recorder): docker-compose.yml picks
+# the role by its command and the endpoints by GFBENCH_* variables (gfbench/env.py).
+ARG BASE_IMAGE=python:3.11-slim
+FROM ${BASE_IMAGE}
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY bench bench
+COPY nav nav
+COPY gfbench gfbench
+COPY aircraft aircraft
+# editable: the bundled profiles (aircraft/) are found beside the packages, and the MAVLink
+# dialect is generated into gfbench/ on first use
+RUN pip install --no-cache-dir -e . && mkdir -p logs
+
+ENTRYPOINT ["gfbench"]
