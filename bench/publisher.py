@@ -17,7 +17,7 @@ from gfbench import control, flow
 from gfbench.bus import declare_publisher
 from gfbench.env import env
 from gfbench.pipeline import nav_config, simulate, stream
-from gfbench.proc import add_process_arguments, run_process, stderr_log
+from gfbench.proc import add_process_arguments, run_process, stderr_log, module_main
 from gfbench.realtime import Pacer
 from gfbench.wire import Link, gps_message, imu_message, truth_messages
 from nav.config import MODES
@@ -136,9 +136,7 @@ def run(args):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='gfbench bench', description=__doc__)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return module_main('gfbench bench', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':

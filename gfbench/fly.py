@@ -12,7 +12,6 @@ the partial MCAP is kept. Children run in their own sessions (a terminal's Ctrl-
 reaches only this process, which then stops them in order) and hold a lifeline to it
 (proc): if this process dies, however it dies, they end too.
 """
-import argparse
 import json
 import os
 import secrets
@@ -36,7 +35,7 @@ from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
 from .clierrors import guarded
 from .mavdialect import ensure_generated
 from .mcaplog import LogError, read_run
-from .proc import EXIT_FAILED, EXIT_INTERRUPTED
+from .proc import EXIT_FAILED, EXIT_INTERRUPTED, module_main
 
 # role -> its process module, run as `python -m` (not through gfbench.cli, which would
 # make each child pay for the imports of gfbench's other commands)
@@ -368,9 +367,7 @@ def _interrupt(signum, frame):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='gfbench fly', description=__doc__)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return module_main('gfbench fly', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':

@@ -11,7 +11,7 @@ import socket
 import sys
 import threading
 
-from .proc import add_process_arguments, run_process
+from .proc import add_process_arguments, run_process, module_main
 from .wire import STREAMS
 
 ROLE = 'bridge'
@@ -82,9 +82,7 @@ def run(args):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='gfbench mavlink-bridge', description=__doc__)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return module_main('gfbench mavlink-bridge', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':

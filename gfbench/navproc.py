@@ -13,7 +13,6 @@ Malformed samples are counted and skipped (integrity); IMU samples that arrive a
 later one are dropped and counted as reordered (the filter integrates in sample order).
 NavFeed is that logic alone, with no bus: tests drive it with payloads in any order.
 """
-import argparse
 import sys
 from collections import deque
 
@@ -25,7 +24,7 @@ from .bus import Inbox, declare_publisher
 from .flow import Acker, Presence
 from .integrity import BusHealth
 from .pipeline import nav_config
-from .proc import add_process_arguments, run_process, stderr_log
+from .proc import add_process_arguments, run_process, stderr_log, module_main
 from .realtime import Deadlines, summary_line
 from .wire import (FrameDecoder, Link, MalformedFrame, gps_fix, imu_sample, innovation_message,
                    message_id, nav_messages)
@@ -245,9 +244,7 @@ def run(args):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='gfbench nav', description=__doc__)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return module_main('gfbench nav', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':

@@ -6,6 +6,7 @@ the run's control key, so the recorder logs it and `fly` can name it. Exit statu
 With --lifeline (what `fly` passes) a process ends when its stdin closes, i.e. when the
 parent that started it is gone however it died: no orphans keep a run half alive.
 """
+import argparse
 import os
 import signal
 import sys
@@ -83,3 +84,10 @@ def _report(session, keys, role, message, log):
             control.encode(control.error_document(role, keys.run_id, message)))
     except Exception as e:       # the bus may be what failed; stderr already has the message
         log(f"(could not publish the error document: {e})")
+
+
+def module_main(prog, doc, add_arguments, run, argv=None):
+    """The `main()` of a process module (`python -m ...` as fly starts its children)."""
+    p = argparse.ArgumentParser(prog=prog, description=doc)
+    add_arguments(p)
+    return run(p.parse_args(argv))

@@ -7,7 +7,6 @@ finishes the file when the run is over: the bench has ended, every other consume
 ended or left, and what they said they published has arrived (or nothing more came for
 QUIET_S). SIGINT/SIGTERM finish the file early.
 """
-import argparse
 import math
 import signal
 import sys
@@ -20,7 +19,7 @@ from .env import env
 from .flow import Acker, Presence, parse_ack
 from .integrity import BusHealth
 from .mcaplog import LogWriter, sigma_enu_m
-from .proc import add_process_arguments, run_process, stderr_log
+from .proc import add_process_arguments, run_process, stderr_log, module_main
 from .wire import STREAMS, FrameDecoder, MalformedFrame, message_id
 
 ROLE = 'record'
@@ -225,9 +224,7 @@ def run(args):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='gfbench record', description=__doc__)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return module_main('gfbench record', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':

@@ -1,13 +1,12 @@
 """The router process: a zenoh session in router mode (zenohd works just as well), serving
 the runs of any number of bench, nav and recorder processes until SIGINT or SIGTERM."""
-import argparse
 import signal
 import sys
 import threading
 
 from .bus import DEFAULT_ENDPOINT, add_config_argument, open_session, router_config
 from .env import env_list
-from .proc import stderr_log
+from .proc import stderr_log, module_main
 
 
 def serve(listen, stop, config_file=None):
@@ -34,9 +33,7 @@ def run(args):
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog='gfbench router', description=__doc__)
-    add_arguments(p)
-    return run(p.parse_args(argv))
+    return module_main('gfbench router', __doc__, add_arguments, run, argv)
 
 
 if __name__ == '__main__':

@@ -6,7 +6,7 @@ estimated-minus-true error state (eq. (29)).
 import numpy as np
 
 from . import earth
-from .errormodel import DR, DV, DW, EPS, n_states
+from .errormodel import DR, DV, DW, EPS
 from .rotation import skew
 
 

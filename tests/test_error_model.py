@@ -8,8 +8,8 @@ import pytest
 
 from nav import earth, kalman, measurements
 from nav.accel_array import cube
-from nav.errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, system_matrix
-from nav.rotation import mat_from_euler, rotvec_from_mat, skew
+from nav.errormodel import DB, DV, DW, EPS, n_states, noise_matrix, system_matrix
+from nav.rotation import mat_from_euler, skew
 
 ARRAY = cube(0.1)
 N = n_states(ARRAY.size)

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 
 from bench.profile import DEFAULT_PROFILE, load_profile
-from bench.truth import TRUTH_DTYPE
 from gfbench.pipeline import nav_config, navigate, simulate
 from nav import earth
 from nav.accel_array import cube
