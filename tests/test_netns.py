@@ -1,0 +1,91 @@
+"""The four roles on four hosts: Linux network namespaces joined to the router's by veth.
+
+Router, bench, nav and recorder each run in a network namespace of their own (made and
+removed here, as root); the bench, nav and recorder hosts reach the router only over
+their veth link (10.213.<i>.0/30, addresses that exist only inside these namespaces).
+The run must give the same nav output, bit for bit, as the offline pipeline.
+"""
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from bus_fixtures import offline, short_profile  # noqa: F401  (fixtures)
+from gfbench.mcaplog import read_run
+
+ROLES = ('bench', 'nav', 'record')
+PORT = 7447
+
+
+def _ip(*args):
+    return subprocess.run(('ip',) + args, capture_output=True, text=True)
+
+
+@pytest.fixture
+def hosts():
+    """{role: namespace} for router + ROLES, linked router <-> each; removed afterwards."""
+    if os.geteuid() != 0 or shutil.which('ip') is None:
+        pytest.skip("network namespaces need root and iproute2's `ip`")
+    tag = f"gf{os.getpid() % 100000}"
+    names = {role: f"{tag}{role}" for role in ('router',) + ROLES}
+    made = []
+    try:
+        for ns in names.values():
+            r = _ip('netns', 'add', ns)
+            if r.returncode:
+                pytest.skip(f"`ip netns add` not allowed here: {r.stderr.strip()}")
+            made.append(ns)
+            _ip('-n', ns, 'link', 'set', 'lo', 'up')
+        for i, role in enumerate(ROLES, 1):
+            a, b = f"{tag}r{i}", f"{tag}h{i}"
+            for cmd in (('link', 'add', a, 'type', 'veth', 'peer', 'name', b),
+                        ('link', 'set', a, 'netns', names['router']),
+                        ('link', 'set', b, 'netns', names[role])):
+                r = _ip(*cmd)
+                assert r.returncode == 0, r.stderr
+            for ns, dev, addr in ((names['router'], a, f"10.213.{i}.1/30"),
+                                  (names[role], b, f"10.213.{i}.2/30")):
+                assert _ip('-n', ns, 'addr', 'add', addr, 'dev', dev).returncode == 0
+                assert _ip('-n', ns, 'link', 'set', dev, 'up').returncode == 0
+        yield names
+    finally:
+        for ns in made:
+            _ip('netns', 'del', ns)
+
+
+def _in(ns, *args):
+    return ['ip', 'netns', 'exec', ns, sys.executable, '-m', 'gfbench.cli', *args]
+
+
+def test_roles_on_separate_hosts_match_offline(hosts, short_profile, tmp_path):  # noqa: F811
+    run_id = 'netns'
+    out = tmp_path / 'netns.mcap'
+    router = subprocess.Popen(_in(hosts['router'], 'router', '--listen', f'tcp/0.0.0.0:{PORT}'),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    via = {role: f"tcp/10.213.{i}.1:{PORT}" for i, role in enumerate(ROLES, 1)}
+    procs = {}
+    try:
+        procs['nav'] = subprocess.Popen(_in(hosts['nav'], 'nav', '--run-id', run_id,
+                                            '--connect', via['nav']),
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        procs['record'] = subprocess.Popen(_in(hosts['record'], 'record', '--run-id', run_id,
+                                               '--out', str(out), '--connect', via['record']),
+                                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        bench = subprocess.run(_in(hosts['bench'], 'bench', short_profile.path, '--seed', '1',
+                                   '--run-id', run_id, '--connect', via['bench']),
+                               capture_output=True, text=True, timeout=180)
+        assert bench.returncode == 0, bench.stderr[-2000:]
+        for role, p in procs.items():
+            # the end-of-run document ends nav and recorder by themselves
+            assert p.wait(timeout=60) == 0, (role, p.stderr.read().decode()[-2000:])
+    finally:
+        for p in (*procs.values(), router):
+            if p.poll() is None:
+                p.terminate()
+                p.wait(timeout=10)
+    log = read_run(out)
+    # across three network hops the lockstep bus still delivers the offline order exactly
+    assert log.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
+    assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
