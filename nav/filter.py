@@ -13,7 +13,7 @@ import numpy as np
 
 from . import earth, kalman, measurements, realign
 from .errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, noise_psd, system_matrix
-from .mechanisation import NavState, Strapdown
+from .mechanisation import POS, VEL, NavState, Strapdown
 from .rotation import mat_from_euler, quat_from_mat
 from .stats import chi2_ppf
 
@@ -209,12 +209,12 @@ class GfIns:
 
     def _remember(self):
         ins = self.ins
-        self._history.append((ins.t, ins.x[:6].copy(),
+        self._history.append((ins.t, np.r_[ins.x[POS], ins.x[VEL]],
                               self._corrections.copy()))
 
     def _feedback(self, x):
         """Closed loop (Fig. 2): remove the estimated errors from the INS; x resets to 0."""
-        self._corrections += x[:6]
+        self._corrections += np.r_[x[DR], x[DV]]
         self.ins.correct(x[DR], x[DV], x[EPS], x[DW], x[DB])
 
     def _check_motion(self, block):

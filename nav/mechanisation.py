@@ -29,6 +29,7 @@ from .rotation import mat_from_quat, quat_from_rotvec, quat_mul
 
 # layout of the compiled kernel's state vector
 LAT, LON, HGT = 0, 1, 2
+POS = slice(0, 3)
 VEL = slice(3, 6)
 QUAT = slice(6, 10)
 RATE = slice(10, 13)
@@ -69,11 +70,6 @@ class Strapdown:
         self.x[RATE] = s.omega_ib_b
         self.b = np.array(s.b, dtype=float)
 
-    def state(self) -> NavState:
-        x = self.x
-        return NavState(self.t, x[LAT], x[LON], x[HGT], x[VEL].copy(), x[QUAT].copy(),
-                        x[RATE].copy(), self.b.copy())
-
     lat = property(lambda self: self.x[LAT])
     lon = property(lambda self: self.x[LON])
     h = property(lambda self: self.x[HGT])
@@ -91,7 +87,7 @@ class Strapdown:
         C_nb_hat = (I - [eps x]) C_nb, so the corrected attitude is exp([eps x]) C_nb_hat:
         an n-side rotation by eps, q_nb <- q(eps) * q_nb_hat.
         """
-        self.x[0:3] -= dr
+        self.x[POS] -= dr
         self.x[VEL] -= dv
         q = quat_mul(quat_from_rotvec(eps), self.x[QUAT])
         self.x[QUAT] = q / np.linalg.norm(q)
