@@ -55,6 +55,21 @@ def hosts():
             _ip('netns', 'del', ns)
 
 
+def _wait_listening(ns, port, timeout_s=60.0):
+    """Until the router accepts TCP on its namespace's loopback (a cold start imports for a
+    few seconds; clients started before that are refused)."""
+    probe = ("import socket, sys, time\n"
+             f"end = time.monotonic() + {timeout_s}\n"
+             "while time.monotonic() < end:\n"
+             "    try:\n"
+             f"        socket.create_connection(('127.0.0.1', {port}), 0.5).close(); sys.exit(0)\n"
+             "    except OSError:\n"
+             "        time.sleep(0.1)\n"
+             "sys.exit(1)\n")
+    r = subprocess.run(['ip', 'netns', 'exec', ns, sys.executable, '-c', probe], timeout=timeout_s + 10)
+    assert r.returncode == 0, f"the router did not listen on port {port} within {timeout_s} s"
+
+
 def _in(ns, *args):
     return ['ip', 'netns', 'exec', ns, sys.executable, '-m', 'gfbench.cli', *args]
 
@@ -67,6 +82,7 @@ def test_roles_on_separate_hosts_match_offline(hosts, short_profile, tmp_path): 
     via = {role: f"tcp/10.213.{i}.1:{PORT}" for i, role in enumerate(ROLES, 1)}
     procs = {}
     try:
+        _wait_listening(hosts['router'], PORT)
         procs['nav'] = subprocess.Popen(_in(hosts['nav'], 'nav', '--run-id', run_id,
                                             '--connect', via['nav']),
                                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
