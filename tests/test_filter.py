@@ -18,49 +18,45 @@ from nav import earth
 from nav.accel_array import cube
 from nav.config import load_config
 from nav.filter import AlignmentError, GfIns, ground_start
-from nav.rotation import attitude_error, euler_from_quat, mat_from_quat, wrap_angle
+from gfbench.offline import runlog_from_offline
+from gfbench.score import settle_time
+from gfbench.tracks import nav_track
+from nav.rotation import euler_from_quat, wrap_angle
 from nav.stats import chi2_ppf
 
 FAST_SEEDS = (1, 2, 3)
 ALL_SEEDS = tuple(range(1, 21))
 
 
-def errors(run, res):
-    """Per-channel errors and sigmas of the nav states against truth, after take-off."""
-    S = res.states
-    T = run.truth[np.round(S['t_s'] * run.profile.imu.rate_hz).astype(int)]
-    e_r = earth.position_error_ned(S['lat_rad'], S['lon_rad'], S['h_m'],
-                                   T['lat_rad'], T['lon_rad'], T['h_m'])
-    R_N, R_M = earth.radii(float(T['lat_rad'][0]))
-    c = np.cos(T['lat_rad'])
-    s_r = np.c_[S['sigma_r'][:, 0] * (R_M + T['h_m']), S['sigma_r'][:, 1] * (R_N + T['h_m']) * c,
-                S['sigma_r'][:, 2]]
-    eps = attitude_error(mat_from_quat(S['q_nb']), mat_from_quat(T['q_nb']))
-    airborne = np.maximum.accumulate(~T['on_ground'])
-    ch = {"pos": (e_r, s_r), "vel": (S['v_n'] - T['v_n'], S['sigma_v']),
-          "att": (eps, S['sigma_eps']), "rate": (S['omega_ib_b'] - T['omega_ib_b'], S['sigma_omega'])}
-    return {k: (e[airborne], s[airborne]) for k, (e, s) in ch.items()}, T[airborne]
+def errors(run, res, mode):
+    """Per-channel (errors, sigmas) of the nav states against truth over the settled window
+    (from take-off on a ground start), as the scorer defines them (gfbench.tracks), and the
+    window's times."""
+    nav = nav_track(runlog_from_offline(run, res, mode))
+    t = nav.track.where(nav.track.t_s >= settle_time(nav)[0])
+    groups = {"pos": "position", "vel": "velocity", "att": "attitude", "rate": "omega"}
+    return {k: (t.error[:, t.columns(g)], t.sigma[:, t.columns(g)]) for k, g in groups.items()}, t.t_s
 
 
 def run_seed(profile, seed, mode=None):
     cfg = nav_config(profile, mode=mode)
     run = simulate(profile, seed, cfg=cfg)
-    return run, navigate(run, cfg)
+    return run, navigate(run, cfg), cfg.mode
 
 
 def check_seeds(seeds):
     profile = load_profile(DEFAULT_PROFILE)
     inside = {k: [] for k in ("pos", "vel", "att", "rate")}
     for seed in seeds:
-        run, res = run_seed(profile, seed)
+        run, res, mode = run_seed(profile, seed)
         summ = res.summary
         assert not summ["diverged"], (seed, summ)
         assert 5.0 <= summ["nis_mean"] <= 7.5, (seed, summ["nis_mean"])
-        ch, T = errors(run, res)
+        ch, _ = errors(run, res, mode)
         for k, (e, s) in ch.items():
             inside[k].append((np.abs(e) < s).mean(0))
         e_r = ch["pos"][0]
-        lat = float(T['lat_rad'][0])
+        lat = float(run.truth['lat_rad'][0])
         R_N, R_M = earth.radii(lat)
         gps_h_sigma = np.hypot(5e-6 * R_M, 5e-6 * R_N * np.cos(lat))
         assert np.sqrt(np.mean(np.sum(e_r[:, :2] ** 2, 1))) <= gps_h_sigma / 3, seed
@@ -89,7 +85,7 @@ def test_paper_mode_divergence_is_reported():
     flag must agree with it, and a mean NIS far above chi^2's 95 % point must come flagged.
     """
     profile = load_profile(DEFAULT_PROFILE)
-    run, res = run_seed(profile, 1, mode="paper")
+    run, res, _ = run_seed(profile, 1, mode="paper")
     cfg = nav_config(profile, mode="paper")
     nis = res.innovations['nis']
     accepted = res.innovations['accepted']
@@ -187,7 +183,7 @@ def test_gps_outage_is_reported_and_survived():
     integrated rate), so the filter must say so, re-align from GPS afterwards and be back
     to normal accuracy."""
     profile = load_profile("c172x-gps-outage-turns")
-    run, res = run_seed(profile, 1)
+    run, res, mode = run_seed(profile, 1)
     summ = res.summary
     start, end = profile.gps.outages_s[0]
     # flagged, at the outage's end or later (before it the filter is consistent)
@@ -195,8 +191,8 @@ def test_gps_outage_is_reported_and_survived():
     # re-alignment only once GPS is back, and every rejected fix is counted
     assert summ["realignments"] >= 1 and all(t >= end for t in summ["realigned_at_s"])
     assert summ["rejected"] == int((~res.innovations['accepted']).sum()) > 0
-    ch, T = errors(run, res)
-    late = T['t_s'] >= T['t_s'][-1] - 60.0
+    ch, t_s = errors(run, res, mode)
+    late = t_s >= t_s[-1] - 60.0
     # the last minute, long after the recovery: as good as an uninterrupted flight (the
     # default profile's bounds: 10 m horizontal, 3 deg attitude)
     e_r = ch["pos"][0][late]
