@@ -102,6 +102,41 @@ class FrameDecoder:
         return msg
 
 
+def frame_size(buf, offset=0):
+    """The size of the MAVLink 2 frame starting at buf[offset], from its header; MalformedFrame
+    if no whole header is there or it is no MAVLink 2 header."""
+    n = len(buf) - offset
+    if n < 3 or buf[offset] != _MAGIC_V2:
+        if n > 0 and buf[offset] != _MAGIC_V2:
+            raise MalformedFrame('garbage', f"{n} bytes, not a MAVLink 2 frame")
+        raise MalformedFrame('truncated', f"{n} bytes, shorter than any MAVLink 2 frame")
+    flags = buf[offset + 2]
+    if flags & ~_SIGNED:
+        raise MalformedFrame('garbage', f"unknown incompat_flags 0x{flags:02x}")
+    return _MIN_FRAME + buf[offset + 1] + (_SIGNATURE if flags & _SIGNED else 0)
+
+
+def split_frames(payload):
+    """A bus sample holds one or more whole MAVLink 2 frames back to back (a batch, as on a
+    serial link); (frames, error): the frames as bytes, and a MalformedFrame for whatever
+    follows the last good frame boundary (None if nothing does). Bytes after a bad header
+    cannot be resynchronised reliably inside one sample, so they are all one error."""
+    frames, i, n = [], 0, len(payload)
+    while i < n:
+        try:
+            size = frame_size(payload, i)
+        except MalformedFrame as e:
+            return frames, e
+        if i + size > n:
+            return frames, MalformedFrame('truncated', f"{n - i} bytes where the header "
+                                                       f"announces a {size}-byte frame")
+        frames.append(bytes(payload[i:i + size]))
+        i += size
+    if not frames:
+        return frames, MalformedFrame('truncated', "0 bytes, shorter than any MAVLink 2 frame")
+    return frames, None
+
+
 def _name_of(msg_id):
     cls = dialect().mavlink_map.get(msg_id)
     return cls.msgname if cls else f"message id {msg_id}"
