@@ -1,9 +1,14 @@
 """The bench process: fly the profile, make the sensor outputs, publish them in stream order.
 
-simulate() first (the whole flight and its sensors), then the samples of
-gfbench.pipeline.stream(run), in exactly that order, each IMU sample stamped with the
-number of GPS fixes published before it so the nav can restore the order whatever the bus
-does. Truth goes out beside the IMU at truth_every-sample intervals (GF_TRUTH for scoring,
+The flight and its sensors are made piece by piece (gfbench.pipeline.SensorStream) and
+each piece is published as soon as it is made, so the nav and the recorder work while
+JSBSim flies on. IMU samples go out in batches of `batch` consecutive samples per bus
+sample (several MAVLink frames back to back: one zenoh message per 0.5 s of flight by
+default instead of fifty; 1 in real time, where each sample must leave on time). Each IMU
+sample carries the number of GPS fixes the nav applies before it (pipeline.gps_before), so
+the nav restores the offline order whatever the batching or the bus does; each fix is
+published before the batch holding the first sample that needs it. Truth goes out with
+the batch of its sample, every truth_every samples (GF_TRUTH for scoring,
 HIL_STATE_QUATERNION for MAVLink tools). The consumers named in the start document must
 join before anything is sent, and ack their progress (gfbench.flow): the bench waits for
 them, and for every consumer to have all of the run before it leaves.
@@ -12,18 +17,25 @@ import argparse
 import sys
 from dataclasses import dataclass
 
+import numpy as np
+
 from bench.profile import GRADES, load_profile
 from gfbench import control, flow
 from gfbench.bus import declare_publisher
 from gfbench.env import env
-from gfbench.pipeline import nav_config, simulate, stream
+from gfbench.pipeline import SensorStream, gps_before, nav_config
 from gfbench.proc import add_process_arguments, run_process, stderr_log, module_main
 from gfbench.realtime import Pacer
-from gfbench.wire import Link, gps_message, imu_message, truth_messages
+from gfbench.wire import Encoder, gps_records, hil_records, imu_records, truth_records
 from nav.config import MODES
 
 BENCH_STREAMS = ('imu', 'gps', 'truth', 'truth/hil')
 DEFAULT_TRUTH_RATE_HZ = 10.0    # the nav's output rate: every nav state has its truth
+# Lockstep batches: IMU samples of this many truth intervals per bus sample (0.5 s of
+# flight by default). Each zenoh message costs the publisher, the router and every
+# subscriber tens of microseconds, whatever its size; fewer, larger ones are what keeps
+# `fly` near JSBSim's own speed (make bench).
+BATCH_TRUTH_INTERVALS = 5
 
 
 @dataclass(frozen=True)
@@ -35,6 +47,8 @@ class BenchOptions:
     window: int = flow.DEFAULT_WINDOW
     consumers: tuple[str, ...] = ('nav', 'record')
     realtime: bool = False              # pace the IMU samples at the wall-clock rate
+    batch: int | None = None            # IMU samples per bus sample; None:
+                                        # BATCH_TRUTH_INTERVALS truth intervals, 1 in real time
 
 
 def truth_every(profile, truth_rate_hz):
@@ -46,52 +60,95 @@ def truth_every(profile, truth_rate_hz):
     return int(round(n))
 
 
+def batch_size(opts, every):
+    if opts.batch is None:
+        return 1 if opts.realtime else BATCH_TRUTH_INTERVALS * every
+    if opts.batch < 1:
+        raise control.ControlError(f"batch {opts.batch}: expected >= 1 IMU sample per bus sample")
+    return opts.batch
+
+
+class _Streams:
+    """The bench's four publishers, each its own MAVLink link, and what each has sent."""
+
+    def __init__(self, session, keys):
+        self._put = {name: declare_publisher(session, keys.stream(name)).put
+                     for name in BENCH_STREAMS}
+        self._enc = {name: Encoder(name) for name in BENCH_STREAMS}
+        self.counts = dict.fromkeys(BENCH_STREAMS, 0)
+
+    def send(self, name, records):
+        self._put[name](self._enc[name].frames(records))
+        self.counts[name] += len(records)
+
+
 def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('bench')):
     """Simulate and publish one run; returns the published counts per stream."""
     every = truth_every(profile, opts.truth_rate_hz)
+    batch = batch_size(opts, every)
     cfg = nav_config(profile, opts.grade, opts.mode)
-    run = simulate(profile, opts.seed, opts.grade, cfg)
-    pubs = {name: declare_publisher(session, keys.stream(name)) for name in BENCH_STREAMS}
-    links = {name: Link() for name in BENCH_STREAMS}
+    sensors = SensorStream(profile, opts.seed, opts.grade, cfg)
+    chunks = iter(sensors)
+    first = next(chunks)                # an air start is known from the first piece on
+    out = _Streams(session, keys)
     control_pub = declare_publisher(session, keys.control)
     credits = flow.Credits(session, keys, opts.consumers, opts.window)
     token = session.liveliness().declare_token(keys.alive('bench'))
     try:
         credits.wait_for_consumers(log=log)
-        doc = control.start_document(keys.run_id, run, cfg.mode, every, opts.window,
+        doc = control.start_document(keys.run_id, sensors, cfg.mode, every, opts.window,
                                      opts.consumers)
         pacer = Pacer(doc['t_s']) if opts.realtime else None
         if pacer:
             doc['realtime'] = pacer.document()
         control_pub.put(control.encode(doc))
-        counts = dict.fromkeys(BENCH_STREAMS, 0)
-        imu, gps, truth, hil = (pubs[name].put for name in BENCH_STREAMS)
-        imu_link, gps_link, truth_link, hil_link = (links[name] for name in BENCH_STREAMS)
-        k = 0
-        for item in stream(run):
-            if item[0] == 'gps':
-                gps(gps_link.frame(gps_message(item[1])))
-                counts['gps'] += 1
-                continue
-            credits.wait(k)
+        t_end = None
+        for name, records, due_s in bus_batches(_chain(first, chunks), every, batch,
+                                                paced=pacer is not None):
+            if name == 'imu':
+                credits.wait(int(records['seq'][-1]))
+                t_end = float(records['t_s'][-1])
             if pacer:
-                pacer.wait(item[1])
-            imu(imu_link.frame(imu_message(k, item[1], item[2], counts['gps'])))
-            if k % every == 0:
-                full, lossy = truth_messages(counts['truth'], run.truth[k])
-                truth(truth_link.frame(full))
-                hil(hil_link.frame(lossy))
-                counts['truth'] += 1
-                counts['truth/hil'] += 1
-            k += 1
-        counts['imu'] = k
-        t_end = float(run.truth['t_s'][-1])
-        control_pub.put(control.encode(control.end_document('bench', keys.run_id, t_end, counts)))
+                pacer.wait(due_s)
+            out.send(name, records)
+        control_pub.put(control.encode(control.end_document('bench', keys.run_id, t_end,
+                                                            out.counts)))
         credits.wait_done()
-        return counts
+        return out.counts
     finally:
         token.undeclare()
         credits.close()
+
+
+def bus_batches(chunks, every, batch, paced=False):
+    """What the bench publishes, in order, from SensorChunks: (stream, wire records, due_s),
+    one bus sample each; due_s is the sim time at which it may go out (a fix: when it is
+    available; an IMU batch: its last sample's time; truth: its own). GPS fixes go out
+    together before the IMU batch that first needs them, or one by one when paced."""
+    fixes, n_gps, n_truth = None, 0, 0
+    for chunk in chunks:
+        fixes = chunk.gps if fixes is None else np.concatenate([fixes, chunk.gps])
+        t = chunk.truth['t_s']
+        before = gps_before(t, fixes['t_avail_s'])
+        for i in range(0, len(t), batch):
+            j = slice(i, i + batch)
+            k = np.arange(chunk.k0 + i, chunk.k0 + i + len(t[j]))
+            due = fixes[n_gps:before[j][-1]]
+            for part in ([due[n:n + 1] for n in range(len(due))] if paced else [due]):
+                if len(part):
+                    yield 'gps', gps_records(part), float(part['t_avail_s'][0])
+            n_gps += len(due)
+            yield 'imu', imu_records(k[0], t[j], chunk.imu[j], before[j]), float(t[j][-1])
+            truth = chunk.truth[j][k % every == 0]
+            if len(truth):
+                yield 'truth', truth_records(n_truth, truth), float(truth['t_s'][0])
+                yield 'truth/hil', hil_records(truth), float(truth['t_s'][0])
+                n_truth += len(truth)
+
+
+def _chain(first, rest):
+    yield first
+    yield from rest
 
 
 def add_arguments(p):
@@ -110,6 +167,9 @@ def add_arguments(p):
     p.add_argument('--consumers', default='nav,record', type=_roles,
                    help='roles that must join and ack before and while publishing '
                         '(default nav,record)')
+    p.add_argument('--batch', type=int, metavar='SAMPLES',
+                   help='IMU samples per bus sample (default: one truth interval, 1 with '
+                        '--realtime)')
     p.add_argument('--realtime', action='store_true',
                    help='publish at the wall-clock rate (default: as fast as the nav takes it)')
     add_process_arguments(p)
@@ -126,7 +186,7 @@ def _roles(text):
 
 def run(args):
     opts = BenchOptions(args.seed, args.grade, args.filter_mode, args.truth_rate, args.window,
-                        args.consumers, args.realtime)
+                        args.consumers, args.realtime, args.batch)
 
     def body(session, keys, log):
         counts = publish_run(session, keys, load_profile(args.profile), opts, log)

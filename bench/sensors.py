@@ -50,11 +50,13 @@ def imu_array(imu_spec):
     return cube(imu_spec.half_size_m)
 
 
-def ideal_outputs(array: AccelArray, truth, imu_rate_hz):
-    """Interval-average outputs (N, m) of ideal sensors for truth records."""
+def ideal_outputs(array: AccelArray, truth, imu_rate_hz, prev=None):
+    """Interval-average outputs (N, m) of ideal sensors for truth records; prev is the record
+    before truth[0] (None: truth[0] is the first, its interval rate comes from omega_dot)."""
     dt = 1.0 / imu_rate_hz
     w = truth['omega_ib_b']
-    w_prev = np.vstack([w[:1] - truth['omega_dot_ib_b'][:1] * dt, w[:-1]])
+    w0 = w[:1] - truth['omega_dot_ib_b'][:1] * dt if prev is None else prev['omega_ib_b'][None]
+    w_prev = np.vstack([w0, w[:-1]])
     return array.measure(truth['f_b'], truth['omega_dot_ib_b'], 0.5 * (w + w_prev))
 
 
@@ -63,18 +65,38 @@ def draw_imu_errors(spec, n_sensors, rng):
                      rng.normal(0.0, spec.scale_factor, n_sensors) if spec.scale_factor else np.zeros(n_sensors))
 
 
+class ImuModel:
+    """One run's IMU error realisation, drawn whole up front (it does not depend on the
+    flight), applied to the truth in pieces as the flight goes: the same outputs whatever
+    the pieces."""
+
+    def __init__(self, array, spec, imu_rate_hz, n_samples, rng):
+        self.array, self.rate = array, imu_rate_hz
+        m = array.size
+        self.errors = draw_imu_errors(spec, m, rng)
+        self.noise = (rng.normal(0.0, spec.noise_density * np.sqrt(imu_rate_hz / 2), (n_samples, m))
+                      if spec.noise_density else None)
+        self.walk = (gauss_markov(n_samples, m, spec.bias_instability_mps2,
+                                  spec.bias_correlation_s, 1.0 / imu_rate_hz, rng)
+                     if spec.bias_instability_mps2 else None)
+
+    def outputs(self, truth, k0=0, prev=None):
+        """(A_hat, A): eq. (36) outputs and the ideal ones (N, m) of samples k0 .. k0+N-1."""
+        A = ideal_outputs(self.array, truth, self.rate, prev)
+        e = self.errors
+        A_hat = A * (1.0 + e.scale_factor) + e.bias
+        k = slice(k0, k0 + len(truth))
+        if self.noise is not None:
+            A_hat += self.noise[k]
+        if self.walk is not None:
+            A_hat += self.walk[k]
+        return A_hat, A
+
+
 def imu_outputs(array, truth, imu_rate_hz, spec, rng):
     """(A_hat (N, m), ImuErrors): eq. (36) applied to the ideal interval averages."""
-    A = ideal_outputs(array, truth, imu_rate_hz)
-    n, m = A.shape
-    errors = draw_imu_errors(spec, m, rng)
-    A_hat = A * (1.0 + errors.scale_factor) + errors.bias
-    if spec.noise_density:
-        A_hat += rng.normal(0.0, spec.noise_density * np.sqrt(imu_rate_hz / 2), (n, m))
-    if spec.bias_instability_mps2:
-        A_hat += gauss_markov(n, m, spec.bias_instability_mps2, spec.bias_correlation_s,
-                              1.0 / imu_rate_hz, rng)
-    return A_hat, errors
+    model = ImuModel(array, spec, imu_rate_hz, len(truth), rng)
+    return model.outputs(truth)[0], model.errors
 
 
 def gauss_markov(n, m, sigma, tau_s, dt, rng):
@@ -90,30 +112,52 @@ def gauss_markov(n, m, sigma, tau_s, dt, rng):
     return out
 
 
+class GpsModel:
+    """One run's GPS fixes: at the receiver rate on IMU sample times, skipping outages, the
+    errors drawn up front; made from the truth in pieces as the flight goes."""
+
+    def __init__(self, gps_spec, receiver: GpsReceiver, rng, imu_rate_hz, n_samples):
+        step = imu_rate_hz / gps_spec.rate_hz
+        if abs(step - round(step)) > 1e-9:
+            raise ValueError(f"GPS rate {gps_spec.rate_hz} Hz must divide the IMU rate "
+                             f"{imu_rate_hz} Hz")
+        self.spec, self.receiver, self.rate = gps_spec, receiver, imu_rate_hz
+        self.step = int(round(step))
+        self.noise = rng.normal(0.0, 1.0, (len(range(0, n_samples, self.step)), 6))
+        t = np.arange(0, n_samples, self.step) / imu_rate_hz
+        self.count = int(self._kept(t).sum())       # fixes the whole run will have
+
+    def _kept(self, t_s):
+        keep = np.ones(len(t_s), bool)
+        for start, end in self.spec.outages_s:
+            keep &= ~((t_s >= start) & (t_s < end))
+        return keep
+
+    def fixes(self, truth, k0=0):
+        """The fixes of samples k0 .. k0 + len(truth) - 1."""
+        first = -(-k0 // self.step)                 # the first fix index at or after k0
+        idx = np.arange(first * self.step, k0 + len(truth), self.step)
+        rec = truth[idx - k0]
+        noise = self.noise[first:first + len(idx)]
+        rx = self.receiver
+        out = np.zeros(len(rec), GPS_DTYPE)
+        out['t_s'] = rec['t_s']
+        out['t_avail_s'] = rec['t_s'] + self.spec.latency_s
+        out['lat_rad'] = _deg_e7(rec['lat_rad'] + rx.sigma_lat_rad * noise[:, 0])
+        out['lon_rad'] = _deg_e7(rec['lon_rad'] + rx.sigma_lon_rad * noise[:, 1])
+        # (+ 0.0 turns a rounded -0.0 into +0.0: the integer wire encoding has no signed zero)
+        out['h_m'] = np.round((rec['h_m'] + rx.sigma_h_m * noise[:, 2]) * 1e3) / 1e3 + 0.0
+        out['v_n'] = np.round((rec['v_n'] + rx.sigma_v_mps * noise[:, 3:]) * 1e2) / 1e2 + 0.0
+        out['sigma_lat_rad'] = rx.sigma_lat_rad
+        out['sigma_lon_rad'] = rx.sigma_lon_rad
+        out['sigma_h_m'] = rx.sigma_h_m
+        out['sigma_v_mps'] = rx.sigma_v_mps
+        return out[self._kept(out['t_s'])]
+
+
 def gps_fixes(truth, gps_spec, receiver: GpsReceiver, rng, imu_rate_hz):
     """GPS fixes at the receiver rate on IMU sample times, skipping outages."""
-    step = imu_rate_hz / gps_spec.rate_hz
-    if abs(step - round(step)) > 1e-9:
-        raise ValueError(f"GPS rate {gps_spec.rate_hz} Hz must divide the IMU rate {imu_rate_hz} Hz")
-    idx = np.arange(0, len(truth), int(round(step)))
-    rec = truth[idx]
-    out = np.zeros(len(rec), GPS_DTYPE)
-    out['t_s'] = rec['t_s']
-    out['t_avail_s'] = rec['t_s'] + gps_spec.latency_s
-    noise = rng.normal(0.0, 1.0, (len(rec), 6))
-    out['lat_rad'] = _deg_e7(rec['lat_rad'] + receiver.sigma_lat_rad * noise[:, 0])
-    out['lon_rad'] = _deg_e7(rec['lon_rad'] + receiver.sigma_lon_rad * noise[:, 1])
-    # (+ 0.0 turns a rounded -0.0 into +0.0: the integer wire encoding has no signed zero)
-    out['h_m'] = np.round((rec['h_m'] + receiver.sigma_h_m * noise[:, 2]) * 1e3) / 1e3 + 0.0
-    out['v_n'] = np.round((rec['v_n'] + receiver.sigma_v_mps * noise[:, 3:]) * 1e2) / 1e2 + 0.0
-    out['sigma_lat_rad'] = receiver.sigma_lat_rad
-    out['sigma_lon_rad'] = receiver.sigma_lon_rad
-    out['sigma_h_m'] = receiver.sigma_h_m
-    out['sigma_v_mps'] = receiver.sigma_v_mps
-    keep = np.ones(len(out), bool)
-    for start, end in gps_spec.outages_s:
-        keep &= ~((out['t_s'] >= start) & (out['t_s'] < end))
-    return out[keep]
+    return GpsModel(gps_spec, receiver, rng, imu_rate_hz, len(truth)).fixes(truth)
 
 
 def _deg_e7(rad):

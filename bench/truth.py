@@ -81,13 +81,31 @@ class FlightError(RuntimeError):
     pass
 
 
+CHUNK_SAMPLES = 500        # records per piece of fly_chunks: what a consumer waits for first
+
+
 def fly(profile):
     """The truth of the profile's flight: a TRUTH_DTYPE array, one record per IMU sample."""
+    return np.concatenate(list(fly_chunks(profile)))
+
+
+def n_samples(profile):
+    """The number of truth records (IMU samples) of a profile's flight."""
+    return round(profile.duration_s * profile.imu.rate_hz) + 1
+
+
+def fly_chunks(profile, chunk=CHUNK_SAMPLES):
+    """The same truth as fly(), in consecutive TRUTH_DTYPE pieces of `chunk` records, each
+    yielded as soon as it is flown (so a consumer can work while JSBSim flies on). The
+    pieces are always cut the same way, and fly() is their concatenation: whoever consumes
+    the truth piecewise or whole sees the same numbers."""
     fdm, pilot, start = _start(profile)
     n_sub = round(profile.sim_rate_hz / profile.imu.rate_hz)
-    n_rec = round(profile.duration_s * profile.imu.rate_hz) + 1
-    rows = _record(fdm, pilot, start, profile, n_sub, n_rec)
-    return _truth(np.array(rows), profile, n_sub)
+    prev = None
+    for k0, rows in _record(fdm, pilot, start, profile, n_sub, n_samples(profile), chunk):
+        out = _truth(np.array(rows), profile, n_sub, k0, prev)
+        prev = out[-1]
+        yield out
 
 
 def bare_stepping_s(profile):
@@ -114,8 +132,9 @@ def _start(profile):
     return fdm, Pilot(fdm, profile, start), start
 
 
-def _record(fdm, pilot, start, profile, n_sub, n_rec):
-    """Steps the whole flight; one row (see _ROW) per IMU sample, sums not yet divided."""
+def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
+    """Steps the whole flight; yields (k0, rows) of `chunk` rows (see _ROW, one per IMU
+    sample, sums not yet divided) starting at sample k0."""
     dt = 1.0 / profile.sim_rate_hz
     run, update = fdm.run, pilot.update
     fx, fy, fz = (reader(fdm, f'forces/fb{a}-total-lbs') for a in 'xyz')
@@ -150,7 +169,9 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec):
         check(k / profile.imu.rate_hz, row)
         wx, wy, wz = row[9], row[10], row[11]   # JSBSim's own, equal to rounding
         rows.append(row)
-    return rows
+        if len(rows) == chunk or k == n_rec - 1:
+            yield k + 1 - len(rows), rows
+            rows = []
 
 
 class _Checks:
@@ -188,8 +209,9 @@ class _Checks:
                              f"(limit {PARKED_MPS} m/s)")
 
 
-def _truth(a, profile, n_sub):
-    """Rows -> TRUTH_DTYPE: SI, interval means, continuous-time attitude, lever-arm terms."""
+def _truth(a, profile, n_sub, k0=0, prev=None):
+    """Rows of samples k0, k0 + 1, ... -> TRUTH_DTYPE: SI, interval means, continuous-time
+    attitude, lever-arm terms; prev is the record before (None for k0 = 0)."""
     r = np.array(profile.imu.lever_arm_m)
     rate, dt = profile.imu.rate_hz, 1.0 / profile.sim_rate_hz
     omega_eb, omega_ib = a[:, 6:9], a[:, 9:12]
@@ -201,7 +223,8 @@ def _truth(a, profile, n_sub):
     C_nb = mat_from_quat(q_nb)
     # Each step's force re-expressed in the continuous body axes: f - dt (omega + dt/6
     # omega_dot) x f, here with the interval's mean step rate (their spread: < 1e-6 m/s^2).
-    omega_0 = np.vstack([omega_ib[:1] - omega_dot[:1] / rate, omega_ib[:-1]])
+    first = omega_ib[:1] - omega_dot[:1] / rate if prev is None else prev['omega_ib_b'][None]
+    omega_0 = np.vstack([first, omega_ib[:-1]])
     omega_steps = omega_0 + 0.5 * (n_sub - 1) * dt * omega_dot
     f_js = a[:, 18:21] * (FT / n_sub)
     f_cg = f_js - dt * np.cross(omega_steps + dt / 6 * omega_dot, f_js)
@@ -217,7 +240,7 @@ def _truth(a, profile, n_sub):
         r_e = ecef_from_lla(lat, lon, h) + np.einsum('kij,kj->ki', mat_en(lat, lon), C_nb @ r)
         lat, lon, h = lla_from_ecef(r_e)
     out = np.zeros(len(a), TRUTH_DTYPE)
-    out['t_s'] = np.arange(len(a)) / rate
+    out['t_s'] = np.arange(k0, k0 + len(a)) / rate
     out['lat_rad'], out['lon_rad'], out['h_m'] = lat, lon, h
     out['v_n'] = a[:, 3:6] * FT + np.einsum('kij,kj->ki', C_nb, np.cross(omega_eb, r))
     out['q_nb'] = q_nb

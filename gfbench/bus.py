@@ -21,7 +21,7 @@ import argparse
 import json
 import re
 import socket
-import time
+import queue
 from dataclasses import dataclass
 
 import zenoh
@@ -143,30 +143,26 @@ class RunKeys:
 
 
 class Inbox:
-    """One subscriber whose samples wait in zenoh's own FIFO until get() takes them.
+    """One subscriber whose samples wait in a queue until get() takes them.
 
-    No Python callback runs on zenoh's threads, so a busy consumer's main thread does not
-    trade the GIL with them for every sample. The FIFO is bounded; when it is full, zenoh
-    holds further samples back, which the reliable blocking publishers turn into
-    backpressure (the credits keep it from filling in the first place)."""
+    The subscriber's callback (on a zenoh thread) only queues the key and bytes, and get()
+    blocks on the queue without polling, so an idle consumer costs no CPU that JSBSim or
+    the filter could use, and a real-time sample is taken the moment it arrives. Bus
+    samples are batches (wire), so the callback's GIL hand-over is paid per batch, not per
+    frame. The queue is unbounded: the credits (flow) bound what can be in flight."""
 
-    IDLE_S = 2e-4           # polling interval while the FIFO is empty
-
-    def __init__(self, session, key, capacity=100_000):
-        self._sub = session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
-        self._try = self._sub.try_recv
+    def __init__(self, session, key):
+        self._queue = queue.SimpleQueue()
+        put = self._queue.put
+        self._sub = session.declare_subscriber(
+            key, lambda sample: put((str(sample.key_expr), sample.payload.to_bytes())))
 
     def get(self, timeout):
         """(key, payload) of the next sample, or None after timeout seconds without one."""
-        sample = self._try()
-        if sample is None:
-            deadline = time.monotonic() + timeout
-            while sample is None and time.monotonic() < deadline:
-                time.sleep(self.IDLE_S)
-                sample = self._try()
-            if sample is None:
-                return None
-        return str(sample.key_expr), sample.payload.to_bytes()
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
 
 def declare_publisher(session, key):

@@ -13,8 +13,6 @@ Documents (all carry type, role, run_id and the sim time t_s):
   end    nav     the nav summary, its published counts and its bus diagnostics
   error  any     a process's last words before it exits on an error
 """
-import json
-import math
 import platform
 import subprocess
 from dataclasses import dataclass
@@ -22,6 +20,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 
 import numpy as np
+import orjson
 
 from bench.profile import parse_profile
 from nav.mechanisation import NavState
@@ -30,7 +29,8 @@ from nav.runner import AirStart, GroundStart
 from .wire import GpsContext
 
 GPS_SIGMAS = ('sigma_lat_rad', 'sigma_lon_rad', 'sigma_h_m', 'sigma_v_mps')
-PACKAGES = ('gfbench', 'jsbsim', 'numpy', 'numba', 'pymavlink', 'eclipse-zenoh', 'mcap')
+PACKAGES = ('gfbench', 'jsbsim', 'numpy', 'numba', 'pymavlink', 'eclipse-zenoh', 'mcap',
+            'orjson')
 
 
 class ControlError(ValueError):
@@ -38,27 +38,15 @@ class ControlError(ValueError):
 
 
 def encode(doc):
-    """JSON bytes; non-finite floats become null (JSON has no NaN)."""
-    try:
-        return json.dumps(doc, allow_nan=False).encode()
-    except ValueError:
-        return json.dumps(_finite(doc), allow_nan=False).encode()
-
-
-def _finite(x):
-    if isinstance(x, float):
-        return x if math.isfinite(x) else None
-    if isinstance(x, dict):
-        return {k: _finite(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_finite(v) for v in x]
-    return x
+    """JSON bytes; non-finite floats become null (JSON has no NaN); floats in their
+    shortest round-trip form, so doubles read back bit-identical."""
+    return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
 def decode(payload):
     try:
-        doc = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        doc = orjson.loads(payload)
+    except orjson.JSONDecodeError as e:
         raise ControlError(f"not a JSON document: {e}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get('type'), str) \
             or not isinstance(doc.get('role'), str):
@@ -92,21 +80,22 @@ def _git_commit():
     return head.stdout.strip() + ('+dirty' if dirty.stdout.strip() else '')
 
 
-def start_document(run_id, run, mode, truth_every, window, consumers):
-    """The start document of a SensorRun (gfbench.pipeline.simulate) about to be published."""
-    profile, fixes = run.profile, run.gps
-    if len(fixes) and any(len(np.unique(fixes[name])) > 1 for name in GPS_SIGMAS):
-        raise ControlError("the GPS fixes have varying receiver sigmas; the start document "
-                           "carries one set")
+def start_document(run_id, sensors, mode, truth_every, window, consumers):
+    """The start document of a run about to be published: sensors is its
+    gfbench.pipeline.SensorStream, its first piece made (an air start is known then), or
+    the SensorRun it made."""
+    profile, rx = sensors.profile, sensors.receiver
     return {
-        'type': 'start', 'role': 'bench', 'run_id': run_id, 't_s': float(run.truth['t_s'][0]),
-        'profile_name': profile.name, 'profile_text': profile.text, 'seed': run.seed,
-        'grade': run.grade, 'filter': mode,
-        'imu_rate_hz': profile.imu.rate_hz, 'n_sensors': run.array.size,
-        'imu_samples': len(run.imu), 'gps_fixes': len(fixes), 'truth_every': truth_every,
+        'type': 'start', 'role': 'bench', 'run_id': run_id, 't_s': 0.0,
+        'profile_name': profile.name, 'profile_text': profile.text, 'seed': sensors.seed,
+        'grade': sensors.grade, 'filter': mode,
+        'imu_rate_hz': profile.imu.rate_hz, 'n_sensors': sensors.array.size,
+        'imu_samples': sensors.n_samples, 'gps_fixes': sensors.n_fixes,
+        'truth_every': truth_every,
         'gps': {'latency_s': profile.gps.latency_s,
-                **{name: float(fixes[name][0]) if len(fixes) else None for name in GPS_SIGMAS}},
-        'air_start': _air_start_doc(run.start) if isinstance(run.start, AirStart) else None,
+                **{name: float(getattr(rx, name)) if sensors.n_fixes else None
+                   for name in GPS_SIGMAS}},
+        'air_start': _air_start_doc(sensors.start) if isinstance(sensors.start, AirStart) else None,
         'window': window, 'consumers': list(consumers), 'versions': versions(),
     }
 

@@ -36,6 +36,7 @@ from .clierrors import guarded
 from .mavdialect import ensure_generated
 from .mcaplog import LogError, read_run
 from .proc import EXIT_FAILED, EXIT_INTERRUPTED, module_main
+from .realtime import summary_line
 
 # role -> its process module, run as `python -m` (not through gfbench.cli, which would
 # make each child pay for the imports of gfbench's other commands)
@@ -344,6 +345,8 @@ def _report(result, as_json):
         print(score.format_text(doc))
         for line in bus_lines(result.runlog.messages):
             print(line)
+        if result.runlog.realtime:
+            print(summary_line(result.runlog.realtime))
         print(f"\nflown in {result.wall_s:.1f} s; MCAP: {result.mcap}")
     return 0
 

@@ -10,8 +10,8 @@ Layout (zstd chunks; every message's log and publish time = its sim time, in ns)
   bus/summary                   the recorder's counts at the end (also metadata gfbench.bus)
   metadata gfbench.run          the start document: profile text, seed, grade, filter, versions
 
-JSON numbers are written with repr, so doubles read back bit-identical; non-finite values
-are written as null and read back as NaN. The file is written straight through to the OS
+JSON numbers are written in their shortest round-trip form, so doubles read back
+bit-identical; non-finite values are written as null and read back as NaN. The file is written straight through to the OS
 one record at a time (chunks are written whole), so a recorder killed hard leaves every
 finished chunk readable; read_run reads such a file as far as it goes.
 """
@@ -22,22 +22,20 @@ import struct
 import time
 from collections import Counter
 from dataclasses import dataclass
-from types import SimpleNamespace
 
 import numpy as np
+import orjson
 import zstandard
 from mcap.exceptions import McapError
 from mcap.records import Channel, Footer, Message
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from bench.sensors import GPS_DTYPE
-from bench.truth import TRUTH_DTYPE
 from nav.earth import radii
-from nav.filter import INNOVATION_DTYPE, nav_dtype
+from nav.filter import nav_dtype
 
 from . import control
-from .wire import gps_fix, innovation_record, nav_record, truth_record
+from .wire import codec, gps_from, innovations_from, nav_from, truth_from
 
 MCAP_MAGIC = b'\x89MCAP0\r\n'
 CHUNK_BYTES = 1 << 20
@@ -162,10 +160,12 @@ class LogWriter:
             self._mcap.flush()
             self._flushed = time.monotonic()
 
-    def frame(self, topic, msg, t_s, seq):
-        fields = msg.to_dict()
-        del fields['mavpackettype']
-        self._write(topic, _schema_of(msg), control.encode(fields), t_s, seq)
+    def frames(self, topic, codec, records, t_s, seqs):
+        """One message per frame: wire records of a mavcodec.MessageCodec, their times (s)
+        and sequence numbers."""
+        schema = _schema_of(codec.cls)
+        for fields, t, seq in zip(codec.json_rows(records), t_s, seqs):
+            self._write(topic, schema, control.encode(fields), t, seq)
 
     def document(self, topic, doc, t_s):
         schema = ACK_SCHEMA if topic.startswith('ack/') else CONTROL_SCHEMA
@@ -205,8 +205,7 @@ class LogWriter:
 _SCHEMAS = {}
 
 
-def _schema_of(msg):
-    cls = type(msg)
+def _schema_of(cls):
     schema = _SCHEMAS.get(cls)
     if schema is None:
         schema = _SCHEMAS[cls] = mavlink_schema(cls)
@@ -233,6 +232,7 @@ class RunLog:
     nav_summary: dict | None    # from the nav's end document
     messages: dict              # published, received, lost, malformed, reordered (None:
                                 # unknown); streams: per stream; nav: the nav's own counts
+    realtime: dict | None       # a real-time run's latency figures (realtime.Deadlines)
     truncated: bool             # the file ended early or has a corrupt tail
     problems: tuple[str, ...]   # what was wrong with the file or the run, for humans
 
@@ -257,24 +257,26 @@ def read_run(path):
     if missing:
         raise LogError(f"{path}: not a gfbench run log: no {', '.join(missing)} channel"
                        + (" (the file is truncated)" if truncated else ""))
-    docs = [json.loads(d) for d in raw['control']]
+    docs = [orjson.loads(d) for d in raw['control']]
     start = next((d for d in docs if d.get('type') == 'start'), None)
     if start is None:
         raise LogError(f"{path}: the control channel has no start document")
     ends = {d['role']: d for d in docs if d.get('type') == 'end'}
     problems += [f"{d['role']} failed: {d.get('message')}" for d in docs if d.get('type') == 'error']
     ctx = control.gps_context(start)
-    truth = _records(raw['truth'], TRUTH_DTYPE, truth_record)
-    gps = _records(raw['gps'], GPS_DTYPE, lambda m: gps_fix(m, ctx))
-    states = _states(raw['nav/state'], raw['nav/sigma'], start['n_sensors'], problems)
-    innovations = _records(raw['nav/innovation'], INNOVATION_DTYPE, innovation_record)
+    truth = truth_from(_wire(raw, 'truth'))
+    gps = gps_from(_wire(raw, 'gps'), ctx)
+    states = _states(_wire(raw, 'nav/state'), _wire(raw, 'nav/sigma'), start['n_sensors'],
+                     problems)
+    innovations = innovations_from(_wire(raw, 'nav/innovation'))
     nav_end = ends.get('nav')
     messages = _messages(raw, ends, problems)
     for role in ['bench'] + [r for r in start.get('consumers', []) if r != 'record']:
         if role not in ends:
             problems.append(f"no end document from {role}: the run did not finish")
     return RunLog(path, start, truth, gps, len(raw['imu']), states, innovations,
-                  nav_end['summary'] if nav_end else None, messages, truncated, tuple(problems))
+                  nav_end['summary'] if nav_end else None, messages,
+                  nav_end.get('realtime') if nav_end else None, truncated, tuple(problems))
 
 
 def _read_records(f, path):
@@ -303,44 +305,26 @@ def _read_records(f, path):
     return raw, set(channels.values()), truncated, problems
 
 
-def _fields(data):
-    d = json.loads(data)
-    if b'null' in data:
-        d = _nan_for_null(d)
-    return SimpleNamespace(**d)
+def _wire(raw, stream):
+    """The wire records of a stream's logged JSON messages."""
+    return codec(stream).from_json([orjson.loads(d) for d in raw[stream]])
 
 
-def _nan_for_null(x):
-    if x is None:
-        return math.nan
-    if isinstance(x, dict):
-        return {k: _nan_for_null(v) for k, v in x.items()}
-    if isinstance(x, list):
-        return [_nan_for_null(v) for v in x]
-    return x
-
-
-def _records(datas, dtype, decode):
-    out = np.zeros(len(datas), dtype)
-    for i, data in enumerate(datas):
-        out[i] = decode(_fields(data))
-    return out
-
-
-def _states(state_datas, sigma_datas, n_sensors, problems):
-    sigmas = {}
-    for data in sigma_datas:
-        m = _fields(data)
-        sigmas[m.seq] = m
+def _states(state, sigma, n_sensors, problems):
+    """nav_dtype records of the logged GF_NAV_STATE / GF_NAV_SIGMA pairs, by seq."""
+    sigma_at = {seq: j for j, seq in enumerate(sigma['seq'].tolist())}
     pairs = []
-    for data in state_datas:
-        m = _fields(data)
-        if m.seq in sigmas:
-            pairs.append((m.seq, nav_record(m, sigmas.pop(m.seq))))
+    for i, seq in enumerate(state['seq'].tolist()):
+        j = sigma_at.pop(seq, None)
+        if j is None:
+            problems.append(f"nav state {seq} (t = {state['t_s'][i]:.2f} s) has no sigma record")
         else:
-            problems.append(f"nav state {m.seq} (t = {m.t_s:.2f} s) has no sigma record")
-    pairs.sort(key=lambda pair: pair[0])
-    return np.array([rec for _, rec in pairs], nav_dtype(n_sensors))
+            pairs.append((seq, i, j))
+    if not pairs:
+        return np.zeros(0, nav_dtype(n_sensors))
+    pairs.sort()
+    _, i, j = (list(column) for column in zip(*pairs))
+    return nav_from(state[i], sigma[j])
 
 
 def _messages(raw, ends, problems):
@@ -358,9 +342,9 @@ def _messages(raw, ends, problems):
                 problems.append(f"{topic}: {row['lost']} of {published[topic]} published "
                                 "messages are missing from the log")
         streams[topic] = row
-    malformed = Counter(json.loads(d)['kind'] for d in raw['bus/malformed'])
+    malformed = Counter(orjson.loads(d)['kind'] for d in raw['bus/malformed'])
     # the recorder's own sequence checks, in its closing summary (absent if it was killed)
-    seen = json.loads(raw['bus/summary'][-1])['streams'] if raw['bus/summary'] else None
+    seen = orjson.loads(raw['bus/summary'][-1])['streams'] if raw['bus/summary'] else None
     for topic, row in streams.items():
         row['reordered'] = seen[topic]['reordered'] if seen and topic in seen else None
     nav_end = ends.get('nav')

@@ -9,15 +9,19 @@ samples make the bench wait for credits, so when nothing at all has arrived for 
 the missing fix is not on its way; the oldest sample then goes ahead without it, and the
 fix counts as lost (or late, if it turns up after all). The same happens at the end.
 
-Malformed samples are counted and skipped (integrity); IMU samples that arrive after a
-later one are dropped and counted as reordered (the filter integrates in sample order).
-NavFeed is that logic alone, with no bus: tests drive it with payloads in any order.
+Bus samples are batches of frames (wire); what the nav publishes goes out batched the same
+way: whatever one incoming batch produced, one bus sample per stream. Malformed frames are
+counted and skipped (integrity); IMU samples that arrive after a later one are dropped and
+counted as reordered (the filter integrates in sample order). NavFeed is that logic alone,
+with no bus: tests drive it with payloads in any order.
 """
 import sys
 from collections import deque
 
+import numpy as np
+
 from bench.sensors import imu_array
-from nav.runner import NavRunner
+from nav.runner import NavRunner, warm_up
 
 from . import control
 from .bus import Inbox, declare_publisher
@@ -26,8 +30,7 @@ from .integrity import BusHealth
 from .pipeline import nav_config
 from .proc import add_process_arguments, run_process, stderr_log, module_main
 from .realtime import Deadlines, summary_line
-from .wire import (FrameDecoder, Link, MalformedFrame, gps_fix, imu_sample, innovation_message,
-                   message_id, nav_messages)
+from .wire import Encoder, MalformedFrame, decode, gps_from, innovation_records, nav_records
 
 ROLE = 'nav'
 NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
@@ -36,14 +39,12 @@ STALL_S = 2.0       # nothing arriving while samples are held: their missing fix
 
 
 class NavFeed:
-    """One run's nav: payloads in (handle), nav messages out (publish(stream, msg)),
-    progress out (ack(n_samples, t_s))."""
+    """One run's nav: payloads in (handle), wire records out (publish(stream, records),
+    see wire.nav_records), progress out (ack(n_samples, t_s))."""
 
     def __init__(self, publish, ack, log):
         self.publish, self.ack, self.log = publish, ack, log
         self.health = BusHealth(log)
-        self.decoder = FrameDecoder()
-        self.ids = {'imu': message_id('GF_IMU'), 'gps': message_id('HIL_GPS')}
         self.start = None
         self.early = []             # data that overtook the start document
         self.runner = None
@@ -88,6 +89,9 @@ class NavFeed:
         self.runner = NavRunner(cfg, imu_array(profile.imu), profile.imu.rate_hz, start.nav_start)
         self.gps_context = start.gps_context
         if d.get('realtime'):
+            # first use costs ~0.2 s (numba's cache, numpy): pay it in the start document's
+            # lead time, not on the first samples' deadlines
+            warm_up(cfg, imu_array(profile.imu), profile.imu.rate_hz)
             self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
         self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {d['grade']} "
                  f"sensors, {cfg.mode} filter, {d['imu_samples']} IMU samples")
@@ -96,25 +100,29 @@ class NavFeed:
             self._data(name, payload)
 
     def _data(self, name, payload):
-        try:
-            msg = self.decoder.decode(payload, self.ids[name])
-        except MalformedFrame as e:
+        records, seqs, errors = decode(payload, name)
+        for e in errors:
             self.health.bad(name, e)
-            return
         if name == 'imu':
-            sample = imu_sample(msg)
-            if self.health.observe('imu', sample.seq)[1]:
-                self.log(f"IMU sample {sample.seq} arrived after later ones: dropped")
-                return
-            self.held.append(sample)
-            if self.deadlines:
-                self.deadlines.received(sample.seq)
+            for t_s, seq, before, count, A in zip(records['t_s'].tolist(),
+                                                  records['seq'].tolist(),
+                                                  records['gps_before'].tolist(),
+                                                  records['count'].tolist(), records['accel']):
+                if self.health.observe('imu', seq)[1]:
+                    self.log(f"IMU sample {seq} arrived after later ones: dropped")
+                    continue
+                self.held.append((t_s, seq, before, A[:count]))
+                if self.deadlines:
+                    self.deadlines.received(seq)
         else:
-            index = self.health.observe('gps', msg.get_seq(), bits=8)[0]
-            if index < self.next_fix:
-                self.log(f"GPS fix {index} arrived after the samples that needed it: dropped")
-                return
-            self.fixes[index] = gps_fix(msg, self.gps_context)
+            fixes = gps_from(records, self.gps_context)
+            for fix, seq in zip(fixes, seqs):
+                index = self.health.observe('gps', seq, bits=8)[0]
+                if index < self.next_fix:
+                    self.log(f"GPS fix {index} arrived after the samples that needed it: "
+                             "dropped")
+                    continue
+                self.fixes[index] = fix
         self._release()
 
     # -- feeding the runner ----------------------------------------------------------------
@@ -126,42 +134,45 @@ class NavFeed:
     def _release(self, force=False):
         runner = self.runner
         while self.held:
-            sample = self.held[0]
-            waiting = any(i not in self.fixes for i in range(self.next_fix, sample.gps_before))
+            t_s, seq, before, A = self.held[0]
+            waiting = before > self.next_fix and any(i not in self.fixes
+                                                     for i in range(self.next_fix, before))
             if waiting and not (force or self.ending):
-                return
+                break
             force = False
-            for i in range(self.next_fix, sample.gps_before):
+            for i in range(self.next_fix, before):
                 fix = self.fixes.pop(i, None)
                 if fix is not None:
                     runner.on_gps(fix)
                 else:
-                    self.log(f"IMU sample {sample.seq} goes ahead without GPS fix {i} "
+                    self.log(f"IMU sample {seq} goes ahead without GPS fix {i} "
                              f"({len(self.held)} samples held)")
-            self.next_fix = max(self.next_fix, sample.gps_before)
-            runner.on_imu(sample.t_s, sample.A)
+            self.next_fix = max(self.next_fix, before)
+            runner.on_imu(t_s, A)
             if self.deadlines:
-                self.deadlines.processed(sample.seq, sample.t_s)
+                self.deadlines.processed(seq, t_s)
             self.held.popleft()
             self.consumed += 1
-            self.t_s = sample.t_s
-            self._publish_new()
+            self.t_s = t_s
             self.ack(self.consumed, self.t_s)
+        self._publish_new()
 
     def _publish_new(self):
         f = self.runner.filter
         if f is None:
             return
         n = self.published
-        while n['nav/state'] < len(f.states):
+        if n['nav/state'] < len(f.states):
             seq = n['nav/state']
-            for name, msg in zip(('nav/state', 'nav/sigma'), nav_messages(seq, f.states[seq])):
-                self.publish(name, msg)
-                n[name] += 1
-        while n['nav/innovation'] < len(f.innovations):
+            for name, records in zip(('nav/state', 'nav/sigma'),
+                                     nav_records(seq, np.array(f.states[seq:]))):
+                self.publish(name, records)
+                n[name] += len(records)
+        if n['nav/innovation'] < len(f.innovations):
             seq = n['nav/innovation']
-            self.publish('nav/innovation', innovation_message(seq, f.innovations[seq]))
-            n['nav/innovation'] += 1
+            records = innovation_records(seq, np.array(f.innovations[seq:]))
+            self.publish('nav/innovation', records)
+            n['nav/innovation'] += len(records)
 
     # -- the end ---------------------------------------------------------------------------
     def done(self):
@@ -194,15 +205,15 @@ class NavNode:
                        keys.control: 'control'}
         self._inbox = Inbox(session, keys.streams_one_level)
         self._pubs = {name: declare_publisher(session, keys.stream(name)) for name in NAV_STREAMS}
-        self._links = {name: Link() for name in NAV_STREAMS}
+        self._encoders = {name: Encoder(name) for name in NAV_STREAMS}
         self._control = declare_publisher(session, keys.control)
         self._acker = Acker(session, keys, ROLE)
         self._presence = Presence(session, keys)
         # last: a token seen means the subscribers above are in place (flow.Presence)
         self._token = session.liveliness().declare_token(keys.alive(ROLE))
 
-    def _publish(self, name, msg):
-        self._pubs[name].put(self._links[name].frame(msg))
+    def _publish(self, name, records):
+        self._pubs[name].put(self._encoders[name].frames(records))
 
     def run(self):
         """Process one run from its start document to its end; returns the nav end document."""

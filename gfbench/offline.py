@@ -23,7 +23,7 @@ def runlog_from_offline(run, res, mode):
             'filter': mode, 'imu_rate_hz': profile.imu.rate_hz, 'n_sensors': run.array.size}
     no_bus = dict.fromkeys(('published', 'received', 'lost', 'malformed'), 0)
     return RunLog(OFFLINE_PATH, meta, run.truth, run.gps, len(run.imu), res.states,
-                  res.innovations, res.summary, no_bus, False, ())
+                  res.innovations, res.summary, no_bus, None, False, ())
 
 
 def run_offline(profile, seed, grade=None, mode=None):

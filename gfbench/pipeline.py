@@ -8,8 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.initial import air_start
-from bench.sensors import GpsReceiver, gps_fixes, ideal_outputs, imu_array, imu_outputs
-from bench.truth import fly
+from bench.sensors import GpsModel, GpsReceiver, ImuModel, imu_array
+from bench.truth import CHUNK_SAMPLES, fly, fly_chunks, n_samples
 from nav.config import load_config
 from nav.runner import GroundStart, NavRunner
 from nav.sensor_spec import grade as sensor_grade
@@ -26,6 +26,30 @@ class SensorRun:
     gps: np.ndarray             # GPS_DTYPE fixes
     lumped_bias: np.ndarray     # (N, m) the true lumped error of eq. (23) minus noise, for scoring
     start: object               # GroundStart or AirStart
+    receiver: GpsReceiver = GpsReceiver()
+
+    @property
+    def n_samples(self):
+        return len(self.truth)
+
+    @property
+    def n_fixes(self):
+        return len(self.gps)
+
+    def whole(self):
+        """The run as one SensorChunk (for what consumes a SensorStream's pieces)."""
+        return SensorChunk(0, self.truth, self.imu, self.gps, self.lumped_bias)
+
+
+@dataclass(frozen=True)
+class SensorChunk:
+    """Consecutive samples k0 .. k0 + len(truth) - 1 of a SensorStream, and the GPS fixes
+    made at their times."""
+    k0: int
+    truth: np.ndarray
+    imu: np.ndarray
+    gps: np.ndarray
+    lumped_bias: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -38,12 +62,36 @@ class NavResult:
 _TRUTH_CACHE = {}
 
 
+def _truth_key(profile):
+    return (profile.path, profile.text)
+
+
 def truth_of(profile):
     """The JSBSim truth of a profile, flown once per process (it is deterministic)."""
-    key = (profile.path, profile.text)
+    key = _truth_key(profile)
     if key not in _TRUTH_CACHE:
         _TRUTH_CACHE[key] = fly(profile)
     return _TRUTH_CACHE[key]
+
+
+def clear_truth_cache():
+    _TRUTH_CACHE.clear()
+
+
+def truth_chunks(profile):
+    """The truth in bench.truth.fly_chunks' pieces: cut from the cache when this process has
+    flown the profile already, else flown now piece by piece (and cached when complete)."""
+    key = _truth_key(profile)
+    if key in _TRUTH_CACHE:
+        truth = _TRUTH_CACHE[key]
+        for k0 in range(0, len(truth), CHUNK_SAMPLES):
+            yield truth[k0:k0 + CHUNK_SAMPLES]
+        return
+    parts = []
+    for part in fly_chunks(profile, CHUNK_SAMPLES):
+        parts.append(part)
+        yield part
+    _TRUTH_CACHE[key] = np.concatenate(parts)
 
 
 def nav_config(profile, grade=None, mode=None):
@@ -56,31 +104,79 @@ def nav_config(profile, grade=None, mode=None):
     return load_config(grade_name=grade or profile.imu.grade, **overrides)
 
 
+class SensorStream:
+    """The truth and sensor outputs of one (profile, seed), made piece by piece as JSBSim
+    flies (iterate: SensorChunks in order). Independent random streams per source, every
+    error drawn up front, and the pieces always cut the same way, so the outputs are the
+    same bits however they are consumed. `start` (GroundStart or AirStart) is known once
+    the first chunk is out."""
+
+    def __init__(self, profile, seed, grade=None, cfg=None):
+        self.profile, self.seed = profile, seed
+        self.grade = grade or profile.imu.grade
+        self.cfg = cfg or nav_config(profile, self.grade)
+        self.rng_imu, rng_gps, self.rng_init = (np.random.default_rng(s) for s in
+                                                np.random.SeedSequence(seed).spawn(3))
+        self.array = imu_array(profile.imu)
+        self.n_samples = n_samples(profile)
+        self.receiver = GpsReceiver()
+        self.imu_model = ImuModel(self.array, sensor_grade(self.grade), profile.imu.rate_hz,
+                                  self.n_samples, self.rng_imu)
+        self.gps_model = GpsModel(profile.gps, self.receiver, rng_gps, profile.imu.rate_hz,
+                                  self.n_samples)
+        self.n_fixes = self.gps_model.count
+        self.start = (GroundStart(profile.initial.heading_rad) if profile.initial.on_ground
+                      else None)
+
+    def __iter__(self):
+        held, k0, prev = [], 0, None
+        for truth in truth_chunks(self.profile):
+            held.append(self._chunk(truth, k0, prev))
+            k0, prev = k0 + len(truth), truth[-1]
+            if self.start is None:          # an air start waits for its first fix
+                with_fix = [c for c in held if len(c.gps)]
+                if not with_fix:
+                    continue
+                self.start = air_start(self.cfg, self.array, held[0].truth[0],
+                                       held[0].lumped_bias[0], with_fix[0].gps[0],
+                                       self.rng_init)
+            yield from held
+            held = []
+        if held:
+            raise ValueError(f"{self.profile.path}: an air start needs a GPS fix to start "
+                             "from, and the whole flight has none (outages?)")
+
+    def _chunk(self, truth, k0, prev):
+        A_hat, A = self.imu_model.outputs(truth, k0, prev)
+        e = self.imu_model.errors
+        return SensorChunk(k0, truth, A_hat, self.gps_model.fixes(truth, k0),
+                           e.bias + e.scale_factor * A)
+
+
 def simulate(profile, seed, grade=None, cfg=None):
-    """Truth and sensor outputs of one (profile, seed); independent streams per source."""
-    grade = grade or profile.imu.grade
-    cfg = cfg or nav_config(profile, grade)
-    rng_imu, rng_gps, rng_init = (np.random.default_rng(s)
-                                  for s in np.random.SeedSequence(seed).spawn(3))
-    truth = truth_of(profile)
-    array = imu_array(profile.imu)
-    rate = profile.imu.rate_hz
-    imu, errors = imu_outputs(array, truth, rate, sensor_grade(grade), rng_imu)
-    fixes = gps_fixes(truth, profile.gps, GpsReceiver(), rng_gps, rate)
-    lumped = errors.bias + errors.scale_factor * ideal_outputs(array, truth, rate)
-    if profile.initial.on_ground:
-        start = GroundStart(profile.initial.heading_rad)
-    else:
-        start = air_start(cfg, array, truth[0], lumped[0], fixes[0], rng_init)
-    return SensorRun(profile, seed, grade, array, truth, imu, fixes, lumped, start)
+    """Truth and sensor outputs of one (profile, seed), whole (a SensorStream gathered)."""
+    stream = SensorStream(profile, seed, grade, cfg)
+    chunks = list(stream)
+    return SensorRun(profile, seed, stream.grade, stream.array,
+                     *(np.concatenate([getattr(c, name) for c in chunks])
+                       for name in ('truth', 'imu', 'gps', 'lumped_bias')),
+                     stream.start, stream.receiver)
+
+
+def gps_before(t_s, t_avail_s):
+    """For samples at times t_s, how many fixes (available at t_avail_s, increasing) the nav
+    applies before each: those available by the sample's time. This is the delivery order
+    (see nav.runner), the bench's and the offline pipeline's alike."""
+    return np.searchsorted(t_avail_s, np.asarray(t_s) + 1e-9, side='right')
 
 
 def stream(run):
     """Yield ('gps', fix) and ('imu', t_s, A) in delivery order (see nav.runner)."""
-    fixes, t_avail = run.gps, run.gps['t_avail_s']
+    fixes = run.gps
+    before = gps_before(run.truth['t_s'], fixes['t_avail_s'])
     j = 0
     for k, t in enumerate(run.truth['t_s']):
-        while j < len(fixes) and t_avail[j] <= t + 1e-9:
+        while j < before[k]:
             yield ('gps', fixes[j])
             j += 1
         yield ('imu', float(t), run.imu[k])

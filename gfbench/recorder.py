@@ -1,8 +1,9 @@
 """The recorder process: everything a run puts on the bus, into one MCAP file (mcaplog).
 
 It joins like a consumer (its token says its subscribers are ready; it acks the IMU
-samples it has written, so the bench never outruns the log), decodes every frame with
-the same parser as the nav (counting what is malformed), adds the LocationFix tracks, and
+samples it has written, so the bench never outruns the log), decodes every frame of every
+batch with the same parser as the nav (counting what is malformed) and logs each frame as
+one message, adds the LocationFix tracks, and
 finishes the file when the run is over: the bench has ended, every other consumer has
 ended or left, and what they said they published has arrived (or nothing more came for
 QUIET_S). SIGINT/SIGTERM finish the file early.
@@ -20,7 +21,7 @@ from .flow import Acker, Presence, parse_ack
 from .integrity import BusHealth
 from .mcaplog import LogWriter, sigma_enu_m
 from .proc import add_process_arguments, run_process, stderr_log, module_main
-from .wire import STREAMS, FrameDecoder, MalformedFrame, message_id
+from .wire import STREAMS, MalformedFrame, codec, decode
 
 ROLE = 'record'
 QUIET_S = 1.0
@@ -35,12 +36,10 @@ class Recording:
     def __init__(self, out, ack, log, left=frozenset):
         self.out, self.ack, self.log, self.left = out, ack, log, left
         self.health = BusHealth(log)
-        self.decoder = FrameDecoder()
-        self.ids = {name: message_id(msg) for name, msg in STREAMS.items()}
         self.start = None
         self.ends = {}
         self.t_s = None             # the latest sim time seen: the log time of what has none
-        self.last_state = None
+        self.states = {}            # nav states waiting for their sigma (seq -> record)
         self.imu = 0
         self.done_sent = False
         self.problems = []
@@ -50,8 +49,8 @@ class Recording:
         self.log(text)
 
     def handle(self, topic, payload):
-        if topic in self.ids:
-            self._frame(topic, payload)
+        if topic in STREAMS:
+            self._frames(topic, payload)
         elif topic == 'control' or topic.startswith('ack/'):
             self._document(topic, payload)
         else:
@@ -59,44 +58,52 @@ class Recording:
             self.health.bad(topic, err)
             self.out.malformed(topic, err, payload, self.t_s)
 
-    def _frame(self, topic, payload):
-        try:
-            msg = self.decoder.decode(payload, self.ids[topic])
-        except MalformedFrame as e:
+    def _frames(self, topic, payload):
+        records, header_seqs, errors = decode(payload, topic)
+        for e in errors:
             self.health.bad(topic, e)
             self.out.malformed(topic, e, payload, self.t_s)
+        if not len(records):
             return
-        seq = getattr(msg, 'seq', None)
-        if seq is None:             # HIL messages: the stream's MAVLink header seq
-            seq = self.health.observe(topic, msg.get_seq(), bits=8)[0]
-        else:
-            self.health.observe(topic, seq)
-        t_s = msg.t_s if hasattr(msg, 't_s') else msg.time_usec * 1e-6
-        self.t_s = t_s
-        self.out.frame(topic, msg, t_s, seq)
-        self._track(topic, msg, t_s)
+        c = codec(topic)
+        if 'seq' in c.fieldnames:
+            seqs = records['seq'].tolist()
+            for seq in seqs:
+                self.health.observe(topic, seq)
+        else:                       # HIL messages: the stream's MAVLink header seq
+            seqs = [self.health.observe(topic, s, bits=8)[0] for s in header_seqs]
+        t_s = (records['t_s'] if 't_s' in c.fieldnames else records['time_usec'] * 1e-6).tolist()
+        self.t_s = t_s[-1]
+        self.out.frames(topic, c, records, t_s, seqs)
+        self._track(topic, records, t_s)
         if topic == 'imu':
-            self.imu += 1
-            self.ack(self.imu, t_s, False)
+            for t in t_s:
+                self.imu += 1
+                self.ack(self.imu, t, False)
             self._maybe_done()
 
-    def _track(self, topic, msg, t_s):
+    def _track(self, topic, records, t_s):
         """The LocationFix tracks (Foxglove's map)."""
         if topic == 'truth':
-            self.out.location('truth/fix', t_s, msg.lat_rad, msg.lon_rad, msg.h_m)
+            for r, t in zip(records, t_s):
+                self.out.location('truth/fix', t, r['lat_rad'], r['lon_rad'], r['h_m'])
         elif topic == 'gps' and self.start is not None:
             g = self.start['gps']
-            lat, lon, h = math.radians(msg.lat / 1e7), math.radians(msg.lon / 1e7), msg.alt / 1e3
-            sigma = (sigma_enu_m(lat, h, g['sigma_lat_rad'], g['sigma_lon_rad'], g['sigma_h_m'])
-                     if g['sigma_lat_rad'] is not None else None)
-            self.out.location('gps/fix', t_s, lat, lon, h, sigma)
+            for r, t in zip(records, t_s):
+                lat, lon, h = math.radians(r['lat'] / 1e7), math.radians(r['lon'] / 1e7), \
+                    r['alt'] / 1e3
+                sigma = (sigma_enu_m(lat, h, g['sigma_lat_rad'], g['sigma_lon_rad'],
+                                     g['sigma_h_m'])
+                         if g['sigma_lat_rad'] is not None else None)
+                self.out.location('gps/fix', t, lat, lon, h, sigma)
         elif topic == 'nav/state':
-            self.last_state = msg
-        elif topic == 'nav/sigma' and self.last_state is not None \
-                and self.last_state.seq == msg.seq:
-            s = self.last_state
-            self.out.location('nav/fix', t_s, s.lat_rad, s.lon_rad, s.h_m,
-                              sigma_enu_m(s.lat_rad, s.h_m, *msg.sigma_r))
+            self.states.update((int(r['seq']), r) for r in records)
+        elif topic == 'nav/sigma':
+            for r, t in zip(records, t_s):
+                s = self.states.pop(int(r['seq']), None)
+                if s is not None:
+                    self.out.location('nav/fix', t, s['lat_rad'], s['lon_rad'], s['h_m'],
+                                      sigma_enu_m(s['lat_rad'], s['h_m'], *r['sigma_r']))
 
     def _document(self, topic, payload):
         try:

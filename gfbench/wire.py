@@ -3,7 +3,7 @@
 Stream -> message (see mavdialect for the dialect):
   imu             GF_IMU               doubles: the filter needs every bit
   gps             HIL_GPS              degE7 / mm / cm/s: the fixes are already rounded to
-                                       exactly this resolution (bench.sensors), and decode
+                                       exactly this resolution (bench.sensors), and decoding
                                        uses the same conversions, so values are bit-identical
   truth           GF_TRUTH             the full TRUTH_DTYPE record in doubles (for scoring)
   truth/hil       HIL_STATE_QUATERNION lossy, for tools that speak MAVLink HIL (saturated
@@ -12,13 +12,17 @@ Stream -> message (see mavdialect for the dialect):
   nav/sigma       GF_NAV_SIGMA         doubles (with nav/state: the whole nav_dtype record)
   nav/innovation  GF_NAV_INNOVATION    doubles; S as its upper triangle
 
-Decoders take any object with the message's fields as attributes: a parsed MAVLink message,
-or the JSON fields of a recorded one (mcaplog), so the bus and the log decode the same way.
-Each stream is its own MAVLink link (Link): the header seq counts that stream's frames,
-which is the sequence number of HIL_GPS / HIL_STATE_QUATERNION; the dialect messages carry
-a 32-bit seq of their own.
+One bus sample is a batch: one or more whole frames of its stream's message back to back,
+as on a serial link (mavcodec.split_frames). Everything here works on batches: *_records()
+turn our numpy records into the message's wire records (a structured array in its wire
+layout, mavcodec), the inverse functions turn wire records back, whether they came from
+frames (decode) or from the recorded JSON of the frames (mcaplog, codec(stream).from_json),
+so the bus and the log decode the same way. Each stream is its own MAVLink link (Encoder):
+the header seq counts that stream's frames, which is the sequence number of HIL_GPS and
+HIL_STATE_QUATERNION; the dialect messages carry a 32-bit seq of their own.
 """
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 
@@ -27,6 +31,7 @@ from bench.truth import TRUTH_DTYPE
 from nav.filter import INNOVATION_DTYPE, nav_dtype
 from nav.sensor_spec import G0
 
+from .mavcodec import MalformedFrame, MessageCodec, split_frames
 from .mavdialect import dialect
 
 MAX_SENSORS = 12                    # array length of GF_IMU.accel and of the nav bias fields
@@ -34,183 +39,136 @@ STREAMS = {'imu': 'GF_IMU', 'gps': 'HIL_GPS', 'truth': 'GF_TRUTH',
            'truth/hil': 'HIL_STATE_QUATERNION', 'nav/state': 'GF_NAV_STATE',
            'nav/sigma': 'GF_NAV_SIGMA', 'nav/innovation': 'GF_NAV_INNOVATION'}
 MALFORMED_KINDS = ('garbage', 'bad_crc', 'unknown_id', 'truncated', 'unexpected')
-_MAGIC_V2, _MIN_FRAME, _SIGNED, _SIGNATURE = 0xFD, 12, 0x01, 13   # MAVLink 2 framing
 _IU = np.triu_indices(6)
 _INT16 = (-32768, 32767)
+_UINT16_UNKNOWN = 65535             # HIL_GPS eph, epv, cog: "unknown"
 
 
 class WireError(ValueError):
     """A record cannot be represented in its MAVLink message."""
 
 
-class MalformedFrame(ValueError):
-    def __init__(self, kind, detail):
-        super().__init__(f"{kind}: {detail}")
-        self.kind, self.detail = kind, detail
-
-
 def message_id(name):
     return getattr(dialect(), f'MAVLINK_MSG_ID_{name}')
 
 
-class Link:
-    """One sending link: packs messages into frames, counting its header seq."""
-
-    def __init__(self, system=1, component=1):
-        self._mav = dialect().MAVLink(None, srcSystem=system, srcComponent=component)
-
-    def frame(self, msg):
-        buf = msg.pack(self._mav)
-        self._mav.seq = (self._mav.seq + 1) % 256      # pack() leaves counting to send()
-        return bytes(buf)
+@cache
+def codec(stream):
+    """The MessageCodec of a stream's message."""
+    d = dialect()
+    return MessageCodec(d.mavlink_map[message_id(STREAMS[stream])], d.mavlink_map)
 
 
-class FrameDecoder:
-    """One bus sample must be exactly one MAVLink 2 frame of the stream's message; anything
-    else raises MalformedFrame. Each sample is framed already (a zenoh payload), so there
-    is no byte stream to resynchronise (what pymavlink's robust_parsing is for): the
-    frame's length is checked here, then pymavlink's MAVLink.decode checks the CRC (with
-    the message's CRC_EXTRA) and unpacks it."""
+class Encoder:
+    """One sending link of one stream: wire records to frames, counting its header seq."""
 
-    def __init__(self):
-        d = dialect()
-        self._mav = d.MAVLink(None)
-        self._unknown, self._error = d.MAVLink_unknown, d.MAVError
+    def __init__(self, stream, system=1, component=1):
+        self.codec, self.system, self.component = codec(stream), system, component
+        self.seq = 0
 
-    def decode(self, payload, expect_id):
-        n = len(payload)
-        if n < _MIN_FRAME or payload[0] != _MAGIC_V2:
-            if not n or payload[0] == _MAGIC_V2:
-                raise MalformedFrame('truncated', f"{n} bytes, shorter than any MAVLink 2 frame")
-            raise MalformedFrame('garbage', f"{n} bytes, not a MAVLink 2 frame")
-        if payload[2] & ~_SIGNED:
-            raise MalformedFrame('garbage', f"unknown incompat_flags 0x{payload[2]:02x}")
-        size = _MIN_FRAME + payload[1] + (_SIGNATURE if payload[2] & _SIGNED else 0)
-        if n != size:
-            kind = 'truncated' if n < size else 'garbage'
-            raise MalformedFrame(kind, f"{n} bytes where the header announces a {size}-byte frame")
-        try:
-            msg = self._mav.decode(bytearray(payload))
-        except self._error as e:
-            kind = 'bad_crc' if 'CRC' in e.message else 'garbage'
-            raise MalformedFrame(kind, e.message) from None
-        if isinstance(msg, self._unknown):
-            raise MalformedFrame('unknown_id', f"{msg.get_type()} is not in the gfbench dialect")
-        if msg.get_msgId() != expect_id:
-            raise MalformedFrame('unexpected', f"{msg.get_type()} where {_name_of(expect_id)} "
-                                               "was expected")
-        return msg
+    def frames(self, records):
+        out = self.codec.pack(records, self.seq, self.system, self.component)
+        self.seq = (self.seq + len(records)) % 256
+        return out
 
 
-def frame_size(buf, offset=0):
-    """The size of the MAVLink 2 frame starting at buf[offset], from its header; MalformedFrame
-    if no whole header is there or it is no MAVLink 2 header."""
-    n = len(buf) - offset
-    if n < 3 or buf[offset] != _MAGIC_V2:
-        if n > 0 and buf[offset] != _MAGIC_V2:
-            raise MalformedFrame('garbage', f"{n} bytes, not a MAVLink 2 frame")
-        raise MalformedFrame('truncated', f"{n} bytes, shorter than any MAVLink 2 frame")
-    flags = buf[offset + 2]
-    if flags & ~_SIGNED:
-        raise MalformedFrame('garbage', f"unknown incompat_flags 0x{flags:02x}")
-    return _MIN_FRAME + buf[offset + 1] + (_SIGNATURE if flags & _SIGNED else 0)
+def decode(payload, stream):
+    """(wire records, header seqs, errors) of one bus sample of stream: every intact frame
+    of the stream's message in it, and a MalformedFrame for each part that is not one."""
+    c = codec(stream)
+    frames, error = split_frames(payload)
+    errors = [error] if error else []
+    try:
+        records, seqs = c.unpack(frames)
+    except MalformedFrame:          # rare: salvage the good frames one by one
+        records, seqs = c.empty(0), []
+        parts = []
+        for frame in frames:
+            try:
+                parts.append(c.unpack([frame]))
+            except MalformedFrame as e:
+                errors.append(e)
+        if parts:
+            records = np.concatenate([r for r, _ in parts])
+            seqs = [s for _, (s,) in parts]
+    return records, seqs, errors
 
 
-def split_frames(payload):
-    """A bus sample holds one or more whole MAVLink 2 frames back to back (a batch, as on a
-    serial link); (frames, error): the frames as bytes, and a MalformedFrame for whatever
-    follows the last good frame boundary (None if nothing does). Bytes after a bad header
-    cannot be resynchronised reliably inside one sample, so they are all one error."""
-    frames, i, n = [], 0, len(payload)
-    while i < n:
-        try:
-            size = frame_size(payload, i)
-        except MalformedFrame as e:
-            return frames, e
-        if i + size > n:
-            return frames, MalformedFrame('truncated', f"{n - i} bytes where the header "
-                                                       f"announces a {size}-byte frame")
-        frames.append(bytes(payload[i:i + size]))
-        i += size
-    if not frames:
-        return frames, MalformedFrame('truncated', "0 bytes, shorter than any MAVLink 2 frame")
-    return frames, None
-
-
-def _name_of(msg_id):
-    cls = dialect().mavlink_map.get(msg_id)
-    return cls.msgname if cls else f"message id {msg_id}"
-
-
-def _padded(values, n_max, what):
-    values = np.asarray(values, dtype=float).tolist()
-    if len(values) > n_max:
-        raise WireError(f"{what}: {len(values)} values, the message holds at most {n_max}")
-    return values + [0.0] * (n_max - len(values))
+def _padded(values, what):
+    """(N, m) -> (N, MAX_SENSORS), zeros beyond m."""
+    values = np.asarray(values, float)
+    if values.shape[-1] > MAX_SENSORS:
+        raise WireError(f"{what}: {values.shape[-1]} values, the message holds at most "
+                        f"{MAX_SENSORS}")
+    out = np.zeros(values.shape[:-1] + (MAX_SENSORS,))
+    out[..., :values.shape[-1]] = values
+    return out
 
 
 def _deg_e7(rad):
-    return int(round(float(np.degrees(rad)) * 1e7))
+    return np.round(np.degrees(rad) * 1e7)
 
 
 def _rad_from_e7(n):
     # the inverse of bench.sensors._deg_e7, operation for operation: bit-identical fixes
-    return float(np.radians(n / 1e7))
-
-
-def _int16(x, what, saturate):
-    n = int(round(x))
-    if _INT16[0] <= n <= _INT16[1]:
-        return n
-    if saturate:
-        return min(max(n, _INT16[0]), _INT16[1])
-    raise WireError(f"{what} = {x:g} does not fit the message's int16 field")
-
-
-# -- imu ---------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class ImuSample:
-    t_s: float
-    seq: int
-    gps_before: int                 # GPS fixes the nav applies before this sample
-    A: np.ndarray                   # (m,) accelerometer outputs (m/s^2)
-
-
-def imu_message(seq, t_s, A, gps_before):
-    return dialect().MAVLink_gf_imu_message(float(t_s), seq, gps_before, len(A),
-                                            _padded(A, MAX_SENSORS, 'GF_IMU.accel'))
-
-
-def imu_sample(m):
-    return ImuSample(m.t_s, m.seq, m.gps_before, np.array(m.accel[:m.count]))
-
-
-# -- truth -------------------------------------------------------------------------------
-def truth_messages(seq, rec):
-    """(GF_TRUTH, HIL_STATE_QUATERNION) of a TRUTH_DTYPE record."""
-    d = dialect()
-    full = d.MAVLink_gf_truth_message(
-        float(rec['t_s']), seq, float(rec['lat_rad']), float(rec['lon_rad']), float(rec['h_m']),
-        rec['v_n'].tolist(), rec['q_nb'].tolist(), rec['omega_ib_b'].tolist(),
-        rec['omega_dot_ib_b'].tolist(), rec['f_b'].tolist(), int(rec['on_ground']))
-    v_cm = [_int16(100.0 * v, 'truth velocity (cm/s)', True) for v in rec['v_n']]
-    acc_mg = [_int16(1e3 * f / G0, 'truth specific force (mG)', True) for f in rec['f_b']]
-    w = rec['omega_ib_b'].tolist()
-    hil = d.MAVLink_hil_state_quaternion_message(
-        _usec(rec['t_s']), rec['q_nb'].tolist(), w[0], w[1], w[2], _deg_e7(rec['lat_rad']),
-        _deg_e7(rec['lon_rad']), int(round(float(rec['h_m']) * 1e3)), *v_cm, 0, 0, *acc_mg)
-    return full, hil
-
-
-def truth_record(m):
-    rec = np.zeros((), TRUTH_DTYPE)
-    for name in TRUTH_DTYPE.names:
-        rec[name] = getattr(m, name)
-    return rec
+    return np.radians(n / 1e7)
 
 
 def _usec(t_s):
-    return int(round(float(t_s) * 1e6))
+    return np.round(np.asarray(t_s, float) * 1e6)
+
+
+def _int16(x, what, saturate):
+    n = np.round(x)
+    bad = (n < _INT16[0]) | (n > _INT16[1])
+    if bad.any() and not saturate:
+        raise WireError(f"{what} = {np.asarray(x)[bad].flat[0]:g} does not fit the message's "
+                        "int16 field")
+    return np.clip(n, *_INT16)
+
+
+# -- imu ---------------------------------------------------------------------------------
+def imu_records(seq0, t_s, A, gps_before):
+    """GF_IMU records of consecutive samples seq0, seq0 + 1, ...: times (N,), outputs
+    (N, m), and for each the GPS fixes the nav applies before it (N,)."""
+    A = np.atleast_2d(A)
+    out = codec('imu').empty(len(A))
+    out['accel'] = _padded(A, 'GF_IMU.accel')
+    out['t_s'], out['gps_before'], out['count'] = t_s, gps_before, A.shape[1]
+    out['seq'] = np.arange(seq0, seq0 + len(A))
+    return out
+
+
+# -- truth -------------------------------------------------------------------------------
+def truth_records(seq0, truth):
+    """GF_TRUTH records of TRUTH_DTYPE records, seqs from seq0."""
+    out = codec('truth').empty(len(truth))
+    for name in TRUTH_DTYPE.names:
+        out[name] = truth[name]
+    out['seq'] = np.arange(seq0, seq0 + len(truth))
+    return out
+
+
+def truth_from(records):
+    out = np.zeros(len(records), TRUTH_DTYPE)
+    for name in TRUTH_DTYPE.names:
+        out[name] = records[name]
+    return out
+
+
+def hil_records(truth):
+    """HIL_STATE_QUATERNION records of TRUTH_DTYPE records (lossy: see the table above)."""
+    out = codec('truth/hil').empty(len(truth))
+    out['time_usec'] = _usec(truth['t_s'])
+    out['attitude_quaternion'] = truth['q_nb']
+    out['rollspeed'], out['pitchspeed'], out['yawspeed'] = truth['omega_ib_b'].T
+    out['lat'], out['lon'] = _deg_e7(truth['lat_rad']), _deg_e7(truth['lon_rad'])
+    out['alt'] = np.round(truth['h_m'] * 1e3)
+    v_cm = _int16(100.0 * truth['v_n'], 'truth velocity (cm/s)', True)
+    acc_mg = _int16(1e3 * truth['f_b'] / G0, 'truth specific force (mG)', True)
+    out['vx'], out['vy'], out['vz'] = v_cm.T
+    out['xacc'], out['yacc'], out['zacc'] = acc_mg.T
+    return out
 
 
 # -- gps ---------------------------------------------------------------------------------
@@ -225,71 +183,87 @@ class GpsContext:
     sigma_v_mps: float
 
 
-def gps_message(fix):
-    v_cm = [_int16(100.0 * v, 'GPS velocity (cm/s)', False) for v in fix['v_n']]
-    return dialect().MAVLink_hil_gps_message(
-        _usec(fix['t_s']), 3, _deg_e7(fix['lat_rad']), _deg_e7(fix['lon_rad']),
-        int(round(float(fix['h_m']) * 1e3)), 65535, 65535,
-        min(int(round(100.0 * float(np.hypot(*fix['v_n'][:2])))), 65534), *v_cm, 65535, 255)
+def gps_records(fixes):
+    """HIL_GPS records of GPS_DTYPE fixes (already at the message's resolution)."""
+    out = codec('gps').empty(len(fixes))
+    out['time_usec'] = _usec(fixes['t_s'])
+    out['fix_type'] = 3
+    out['lat'], out['lon'] = _deg_e7(fixes['lat_rad']), _deg_e7(fixes['lon_rad'])
+    out['alt'] = np.round(fixes['h_m'] * 1e3)
+    out['eph'] = out['epv'] = out['cog'] = _UINT16_UNKNOWN
+    v = fixes['v_n']
+    out['vel'] = np.minimum(np.round(100.0 * np.hypot(v[:, 0], v[:, 1])), _UINT16_UNKNOWN - 1)
+    out['vn'], out['ve'], out['vd'] = _int16(100.0 * v, 'GPS velocity (cm/s)', False).T
+    out['satellites_visible'] = 255
+    return out
 
 
-def gps_fix(m, ctx: GpsContext):
-    rec = np.zeros((), GPS_DTYPE)
+def gps_from(records, ctx: GpsContext):
+    out = np.zeros(len(records), GPS_DTYPE)
     # the sample index, not time_usec / 1e6: exact for any IMU rate, as the truth defines t_s
-    t_s = round(m.time_usec * 1e-6 * ctx.imu_rate_hz) / ctx.imu_rate_hz
-    rec['t_s'], rec['t_avail_s'] = t_s, t_s + ctx.latency_s
-    rec['lat_rad'], rec['lon_rad'] = _rad_from_e7(m.lat), _rad_from_e7(m.lon)
-    rec['h_m'] = m.alt / 1e3
-    rec['v_n'] = (m.vn / 1e2, m.ve / 1e2, m.vd / 1e2)
-    rec['sigma_lat_rad'], rec['sigma_lon_rad'] = ctx.sigma_lat_rad, ctx.sigma_lon_rad
-    rec['sigma_h_m'], rec['sigma_v_mps'] = ctx.sigma_h_m, ctx.sigma_v_mps
-    return rec
+    t_s = np.round(records['time_usec'] * 1e-6 * ctx.imu_rate_hz) / ctx.imu_rate_hz
+    out['t_s'], out['t_avail_s'] = t_s, t_s + ctx.latency_s
+    out['lat_rad'], out['lon_rad'] = _rad_from_e7(records['lat']), _rad_from_e7(records['lon'])
+    out['h_m'] = records['alt'] / 1e3
+    out['v_n'] = np.stack([records['vn'] / 1e2, records['ve'] / 1e2, records['vd'] / 1e2], -1)
+    out['sigma_lat_rad'], out['sigma_lon_rad'] = ctx.sigma_lat_rad, ctx.sigma_lon_rad
+    out['sigma_h_m'], out['sigma_v_mps'] = ctx.sigma_h_m, ctx.sigma_v_mps
+    return out
 
 
 # -- nav ---------------------------------------------------------------------------------
-def nav_messages(seq, rec):
-    """(GF_NAV_STATE, GF_NAV_SIGMA) of a nav_dtype record."""
-    d = dialect()
-    m = len(rec['bias'])
-    state = d.MAVLink_gf_nav_state_message(
-        float(rec['t_s']), seq, float(rec['lat_rad']), float(rec['lon_rad']), float(rec['h_m']),
-        rec['v_n'].tolist(), rec['q_nb'].tolist(), rec['omega_ib_b'].tolist(), m,
-        _padded(rec['bias'], MAX_SENSORS, 'GF_NAV_STATE.bias'), int(rec['aligning']))
-    sigma = d.MAVLink_gf_nav_sigma_message(
-        float(rec['t_s']), seq, rec['sigma_r'].tolist(), rec['sigma_v'].tolist(),
-        rec['sigma_eps'].tolist(), rec['sigma_omega'].tolist(), m,
-        _padded(rec['sigma_bias'], MAX_SENSORS, 'GF_NAV_SIGMA.sigma_bias'))
+_STATE_FIELDS = ('t_s', 'lat_rad', 'lon_rad', 'h_m', 'v_n', 'q_nb', 'omega_ib_b')
+_SIGMA_FIELDS = ('t_s', 'sigma_r', 'sigma_v', 'sigma_eps', 'sigma_omega')
+
+
+def nav_records(seq0, states):
+    """(GF_NAV_STATE, GF_NAV_SIGMA) records of nav_dtype records, seqs from seq0."""
+    state, sigma = codec('nav/state').empty(len(states)), codec('nav/sigma').empty(len(states))
+    for name in _STATE_FIELDS:
+        state[name] = states[name]
+    for name in _SIGMA_FIELDS:
+        sigma[name] = states[name]
+    state['bias'] = _padded(states['bias'], 'GF_NAV_STATE.bias')
+    sigma['sigma_bias'] = _padded(states['sigma_bias'], 'GF_NAV_SIGMA.sigma_bias')
+    state['aligning'] = states['aligning']
+    state['count'] = sigma['count'] = states.dtype['bias'].shape[0]
+    state['seq'] = sigma['seq'] = np.arange(seq0, seq0 + len(states))
     return state, sigma
 
 
-def nav_record(state, sigma):
-    if state.seq != sigma.seq or state.count != sigma.count:
-        raise WireError(f"GF_NAV_SIGMA (seq {sigma.seq}, {sigma.count} sensors) does not belong "
-                        f"to GF_NAV_STATE (seq {state.seq}, {state.count} sensors)")
-    m = state.count
-    rec = np.zeros((), nav_dtype(m))
-    for name in ('t_s', 'lat_rad', 'lon_rad', 'h_m', 'v_n', 'q_nb', 'omega_ib_b'):
-        rec[name] = getattr(state, name)
-    rec['bias'] = state.bias[:m]
-    rec['aligning'] = bool(state.aligning)
-    for name in ('sigma_r', 'sigma_v', 'sigma_eps', 'sigma_omega'):
-        rec[name] = getattr(sigma, name)
-    rec['sigma_bias'] = sigma.sigma_bias[:m]
-    return rec
+def nav_from(state, sigma):
+    """nav_dtype records of matching GF_NAV_STATE and GF_NAV_SIGMA records."""
+    bad = (state['seq'] != sigma['seq']) | (state['count'] != sigma['count'])
+    if bad.any():
+        i = int(np.argmax(bad))
+        raise WireError(f"GF_NAV_SIGMA (seq {sigma['seq'][i]}, {sigma['count'][i]} sensors) does "
+                        f"not belong to GF_NAV_STATE (seq {state['seq'][i]}, "
+                        f"{state['count'][i]} sensors)")
+    m = int(state['count'][0]) if len(state) else 0
+    out = np.zeros(len(state), nav_dtype(m))
+    for name in _STATE_FIELDS:
+        out[name] = state[name]
+    for name in _SIGMA_FIELDS:
+        out[name] = sigma[name]
+    out['bias'], out['sigma_bias'] = state['bias'][:, :m], sigma['sigma_bias'][:, :m]
+    out['aligning'] = state['aligning'] != 0
+    return out
 
 
-def innovation_message(seq, rec):
-    return dialect().MAVLink_gf_nav_innovation_message(
-        float(rec['t_s']), seq, rec['nu'].tolist(), rec['S'][_IU].tolist(), float(rec['nis']),
-        int(rec['accepted']))
+def innovation_records(seq0, innovations):
+    out = codec('nav/innovation').empty(len(innovations))
+    out['t_s'], out['nu'], out['nis'] = (innovations[n] for n in ('t_s', 'nu', 'nis'))
+    out['s_upper'] = innovations['S'][:, _IU[0], _IU[1]]
+    out['accepted'] = innovations['accepted']
+    out['seq'] = np.arange(seq0, seq0 + len(innovations))
+    return out
 
 
-def innovation_record(m):
-    """INNOVATION_DTYPE record, S rebuilt as a full symmetric 6x6 from its upper triangle."""
-    rec = np.zeros((), INNOVATION_DTYPE)
-    rec['t_s'], rec['nu'], rec['nis'], rec['accepted'] = m.t_s, m.nu, m.nis, bool(m.accepted)
-    S = np.zeros((6, 6))
-    S[_IU] = m.s_upper
-    S.T[_IU] = m.s_upper
-    rec['S'] = S
-    return rec
+def innovations_from(records):
+    """INNOVATION_DTYPE records, S rebuilt as a full symmetric 6x6 from its upper triangle."""
+    out = np.zeros(len(records), INNOVATION_DTYPE)
+    out['t_s'], out['nu'], out['nis'] = records['t_s'], records['nu'], records['nis']
+    out['accepted'] = records['accepted'] != 0
+    out['S'][:, _IU[0], _IU[1]] = records['s_upper']
+    out['S'][:, _IU[1], _IU[0]] = records['s_upper']
+    return out

@@ -71,3 +71,27 @@ class NavRunner:
             return None, None, {"started": False}
         return (np.array(f.states), np.array(f.innovations, dtype=INNOVATION_DTYPE),
                 {"started": True, **f.summary()})
+
+
+def warm_up(cfg, array, imu_rate_hz, epochs=3):
+    """Run a throwaway filter over a few epochs of a parked, level IMU and one GPS update,
+    so that what is loaded or compiled on first use (numba's cached kernels, numpy's
+    dispatch) is ready before a real-time run's first sample is due."""
+    from .earth import gravity_down
+    from .mechanisation import NavState
+    from .filter import initial_covariance
+    lat, h = 0.7, 100.0
+    g = gravity_down(lat, h)
+    state = NavState(0.0, lat, 0.0, h, np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
+                     np.zeros(array.size))
+    P0 = initial_covariance(array, [1e-6, 1e-6, 10.0], 0.1, 1e-3, 1e-2, 1e-4, 1e-3)
+    f = GfIns(cfg, array, state, P0, imu_rate_hz, align=False)
+    A = array.measure(np.array([0.0, 0.0, -g]), np.zeros(3), np.zeros(3))
+    n = int(round(epochs * cfg.epoch_s * imu_rate_hz))
+    fix = {'t_s': n / imu_rate_hz, 't_avail_s': n / imu_rate_hz, 'lat_rad': lat, 'lon_rad': 0.0,
+           'h_m': h, 'v_n': np.zeros(3), 'sigma_lat_rad': 1e-6, 'sigma_lon_rad': 1e-6,
+           'sigma_h_m': 10.0, 'sigma_v_mps': 0.1}
+    for k in range(2 * n):
+        if k == n:
+            f.add_gps(fix)
+        f.add_imu(A)

@@ -1,16 +1,20 @@
-"""Shared pieces of the bus tests: a short profile, a loopback router, offline references.
+"""Shared pieces of the bus tests: a short profile, a loopback router, offline references,
+the bench's bus samples of an offline run.
 
 Import the fixtures into a test module (from bus_fixtures import router, ...). Zenoh runs
 on loopback only, on a free port, with multicast scouting off (gfbench.bus).
 """
 import functools
 import threading
+from typing import NamedTuple
 
 import pytest
 
 from bench.profile import load_profile
+from bench.publisher import BENCH_STREAMS, bus_batches
 from gfbench import pipeline
 from gfbench.bus import BusConfig, free_local_endpoint, open_session, router_config
+from gfbench.wire import Encoder
 
 # Parked 30 s for the alignment, then the take-off roll and climb-out: 90 s at 100 Hz,
 # 9001 IMU samples, GPS at 1 Hz with a 0.1 s latency (so fixes go out between samples'
@@ -106,6 +110,33 @@ def offline(profile, seed):
     cfg = pipeline.nav_config(profile)
     run = pipeline.simulate(profile, seed, cfg=cfg)
     return run, pipeline.navigate(run, cfg)
+
+
+class BusSample(NamedTuple):
+    """One bus sample the bench publishes: its stream, its payload (a batch of frames),
+    the sim time it may go out at (bus_batches' due_s) and how many frames it holds."""
+    stream: str
+    payload: bytes
+    due_s: float
+    frames: int
+
+
+def bench_payloads(run, every=10, batch=10):
+    """The bench's bus samples of an offline SensorRun, in exactly its publication order:
+    bench.publisher.bus_batches over the run as one piece, each stream framed by its own
+    Encoder (its own MAVLink link), as publish_run sends them; a list of BusSample."""
+    encoders = {name: Encoder(name) for name in BENCH_STREAMS}
+    return [BusSample(name, encoders[name].frames(records), due_s, len(records))
+            for name, records, due_s in bus_batches([run.whole()], every, batch)]
+
+
+def published(samples, streams=BENCH_STREAMS):
+    """Frames (= records) per stream of bus samples: the counts of the bench's end document."""
+    counts = dict.fromkeys(streams, 0)
+    for s in samples:
+        if s.stream in counts:
+            counts[s.stream] += s.frames
+    return counts
 
 
 @pytest.fixture

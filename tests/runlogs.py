@@ -4,12 +4,12 @@ offline_run(seed, mode) runs the default profile through the offline pipeline on
 test session (the truth is flown once per process anyway), so the test modules share it.
 
 write_log() writes the MCAP run log that run would leave, the recorder's way (mcaplog's
-LogWriter, wire's messages, control's documents) but without the bus or its processes, in
-a few seconds instead of a `gfbench fly`'s half minute: the MCAP-reading commands are
-tested on it through mcaplog.read_run. IMU frames are left out (the scorer does not use
-them; the start document still states their number); truth goes out every `truth_every`
-IMU samples as on the bus; messages are in time order as a recording's are, so a file cut
-short holds the first part of every stream.
+LogWriter, one message per frame of wire's records, control's documents) but without the
+bus or its processes, in a few seconds instead of a `gfbench fly`'s half minute: the
+MCAP-reading commands are tested on it through mcaplog.read_run. IMU frames are left out
+(the scorer does not use them; the start document still states their number); truth goes
+out every `truth_every` IMU samples as on the bus; messages are in time order as a
+recording's are, so a file cut short holds the first part of every stream.
 """
 from functools import cache
 
@@ -18,7 +18,7 @@ from gfbench import control
 from gfbench.mcaplog import LogWriter
 from gfbench.offline import runlog_from_offline
 from gfbench.pipeline import nav_config, navigate, simulate
-from gfbench.wire import gps_message, innovation_message, nav_messages, truth_messages
+from gfbench.wire import codec, gps_records, innovation_records, nav_records, truth_records
 
 RUN_ID = 'test-run'
 
@@ -33,18 +33,22 @@ def offline_run(seed=1, mode=None):
     return run, res, runlog_from_offline(run, res, cfg.mode)
 
 
+def _streams(run, res, truth_every):
+    """(topic, wire records, t_s) of every recorded stream; seqs count from 0 in each."""
+    truth = run.truth[::truth_every]
+    yield 'truth', truth_records(0, truth), truth['t_s']
+    yield 'gps', gps_records(run.gps), run.gps['t_s']
+    state, sigma = nav_records(0, res.states)
+    yield 'nav/state', state, res.states['t_s']
+    yield 'nav/sigma', sigma, res.states['t_s']
+    yield 'nav/innovation', innovation_records(0, res.innovations), res.innovations['t_s']
+
+
 def _messages(run, res, truth_every):
-    """(t_s, topic, seq, message) of every recorded stream."""
-    for seq, k in enumerate(range(0, len(run.truth), truth_every)):
-        yield run.truth['t_s'][k], 'truth', seq, truth_messages(seq, run.truth[k])[0]
-    for seq, fix in enumerate(run.gps):
-        yield fix['t_s'], 'gps', seq, gps_message(fix)
-    for seq, rec in enumerate(res.states):
-        state, sigma = nav_messages(seq, rec)
-        yield rec['t_s'], 'nav/state', seq, state
-        yield rec['t_s'], 'nav/sigma', seq, sigma
-    for seq, rec in enumerate(res.innovations):
-        yield rec['t_s'], 'nav/innovation', seq, innovation_message(seq, rec)
+    """(t_s, topic, seq, records) of every recorded frame, records a one-record batch."""
+    for topic, records, t_s in _streams(run, res, truth_every):
+        for seq, t in enumerate(t_s.tolist()):
+            yield t, topic, seq, records[seq:seq + 1]
 
 
 def write_log(path, run, res, mode, truth_every=10):
@@ -53,8 +57,8 @@ def write_log(path, run, res, mode, truth_every=10):
     out.document('control', start, start['t_s'])
     out.metadata('gfbench.run', start)
     published = {}
-    for t_s, topic, seq, msg in sorted(_messages(run, res, truth_every), key=lambda m: m[0]):
-        out.frame(topic, msg, t_s, seq)
+    for t_s, topic, seq, records in sorted(_messages(run, res, truth_every), key=lambda m: m[0]):
+        out.frames(topic, codec(topic), records, [t_s], [seq])
         published[topic] = published.get(topic, 0) + 1
     t_end = float(run.truth['t_s'][-1])
     for role in ('bench', 'nav'):

@@ -14,7 +14,7 @@ from gfbench.flow import PeerLost
 from gfbench.mcaplog import read_run
 from gfbench.navproc import NavNode
 from gfbench.recorder import Recorder
-from gfbench.wire import FrameDecoder, imu_sample, message_id
+from gfbench.wire import decode
 
 QUIET = lambda text: None   # noqa: E731 (the processes' logs are not under test here)
 
@@ -60,24 +60,29 @@ def test_two_runs_share_a_router_without_crosstalk(router, short_profile, tmp_pa
 
 def test_the_bench_never_runs_more_than_a_window_ahead(router, short_profile):
     """A consumer much slower than the bench: the credits hold the bench back. A fast
-    observer on its own session sees each sample as the bench publishes it, and compares
-    its number with what the slow consumer has acknowledged by then."""
+    observer on its own session sees each bus sample as the bench publishes it (a batch of
+    IMU samples), and compares the number of its last IMU sample, the one the bench waits
+    for credits for, with what the slow consumer has acknowledged by then."""
     window, keys = 300, RunKeys('bus-window')
     slow, observer = client(router), client(router)
     received, acked, lead = [], [0], []
-    decoder, imu_id = FrameDecoder(), message_id('GF_IMU')
     ack = declare_publisher(slow, keys.ack('slow'))
     ended = threading.Event()
 
+    def imu_seqs(sample):
+        return decode(sample.payload.to_bytes(), 'imu')[0]['seq'].tolist()
+
     def consume(sample):
-        received.append(imu_sample(decoder.decode(sample.payload.to_bytes(), imu_id)).seq)
-        time.sleep(2e-4)                    # the slow part
-        if len(received) % 50 == 0:
+        seqs = imu_seqs(sample)
+        received.extend(seqs)
+        time.sleep(2e-4 * len(seqs))        # the slow part, per IMU sample as before
+        if len(received) // 50 > acked[0] // 50:
+            # every 50 samples (a batch of 10 crosses each multiple of 50 exactly)
             acked[0] = len(received)        # before the bench can know it: a safe bound
             ack.put(json.dumps({'imu': acked[0], 't_s': None, 'done': False}).encode())
 
     def observe(sample):
-        lead.append(FrameDecoder().decode(sample.payload.to_bytes(), imu_id).seq - acked[0])
+        lead.append(imu_seqs(sample)[-1] - acked[0])
 
     def on_control(sample):
         if control.decode(sample.payload.to_bytes())['type'] == 'end':
@@ -103,9 +108,11 @@ def test_the_bench_never_runs_more_than_a_window_ahead(router, short_profile):
     observer.close()
     # zero loss, in order
     assert received == list(range(counts['imu']))
-    # sample k goes out only while k - acked < window (acks only grow after that)
+    # sample k goes out only while k - acked < window (acks only grow after that); a batch
+    # goes out once its last sample k may, so this holds for every sample in it
     assert max(lead) < window
-    # and the bench does run ahead up to the window (acks come every 50 samples)
+    # and the bench does run ahead up to the window (acks come every 50 samples, and
+    # batches of 10 end on every 10th sample, so a lead within 50 of it is reached)
     assert max(lead) >= window - 50
 
 

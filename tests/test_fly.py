@@ -18,7 +18,7 @@ from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,
 from gfbench.bus import RunKeys
 from gfbench.flow import parse_ack
 from gfbench.mcaplog import read_run
-from gfbench.wire import Link, imu_message
+from gfbench.wire import Encoder, imu_records
 from test_wire import frame_with_id
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -81,9 +81,10 @@ def dead(pid):
 
 @pytest.fixture(scope='module')
 def long_profile(tmp_path_factory):
-    """The short profile flown for 200 s: long enough to act on mid-run."""
-    text = SHORT_PROFILE.replace('bus-short', 'bus-200s').replace('duration_s = 90',
-                                                                   'duration_s = 200')
+    """The short profile flown for 900 s: long enough to act on mid-run (a run flies
+    ~10,000 samples per wall second, so this is ~9 s of wall time when not cut short)."""
+    text = SHORT_PROFILE.replace('bus-short', 'bus-900s').replace('duration_s = 90',
+                                                                   'duration_s = 900')
     return write_profile(tmp_path_factory.mktemp('profiles'), text)
 
 
@@ -120,7 +121,7 @@ def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):
 
 def malformed_samples(n_each):
     """n_each of each kind: random bytes, bad CRC, unknown message id, truncated."""
-    good = Link().frame(imu_message(5, 0.05, np.ones(6), 0))
+    good = Encoder('imu').frames(imu_records(5, [0.05], np.ones((1, 6)), [0]))
     out = []
     for _ in range(n_each):
         bad = bytearray(good)

@@ -6,59 +6,60 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from bus_fixtures import offline, short_profile  # noqa: F401 (fixtures)
+from bus_fixtures import bench_payloads, offline, published, short_profile  # noqa: F401
 from test_wire import assert_same_fixes
 from gfbench import control
 from gfbench.mcaplog import LogError, LogWriter, read_run
-from gfbench.pipeline import stream
 from gfbench.recorder import Recording
-from gfbench.wire import (Link, gps_message, imu_message, innovation_message, nav_messages,
-                          truth_messages)
+from gfbench.wire import Encoder, codec, innovation_records, nav_records, truth_records
 
 TRUTH_EVERY = 10
 N_GARBAGE = 3
+NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
 
 
 def bus_traffic(run, res):
-    """(topic, payload) of a whole run as the recorder would receive it: the bench's
-    streams, the nav's answers at their sim times, garbage on imu, the end documents."""
-    links = {}
+    """(topic, payload) of a whole run as the recorder would receive it: the bench's bus
+    samples in its publication order (IMU batches of TRUTH_EVERY samples), the nav's
+    answers batched as the nav sends them (whatever one IMU batch produced: one bus sample
+    per stream, right after it; a state at its sim time, an innovation when its fix is
+    applied, the GPS latency after its time), garbage on imu, the end documents; and the
+    published counts (frames)."""
+    bench = bench_payloads(run, every=TRUTH_EVERY, batch=TRUTH_EVERY)
+    imu_due = np.array([s.due_s for s in bench if s.stream == 'imu'])
 
-    def frame(topic, msg):
-        return topic, links.setdefault(topic, Link()).frame(msg)
+    def after_batch(t_s):
+        """The index of the IMU batch after which what the nav made at t_s goes out."""
+        return np.minimum(np.searchsorted(imu_due, np.asarray(t_s) - 1e-9), len(imu_due) - 1)
 
+    state, sigma = nav_records(0, res.states)
+    latency = run.profile.gps.latency_s
+    nav = {'nav/state': (state, after_batch(res.states['t_s'])),
+           'nav/sigma': (sigma, after_batch(res.states['t_s'])),
+           'nav/innovation': (innovation_records(0, res.innovations),
+                              after_batch(res.innovations['t_s'] + latency))}
+    encoders = {name: Encoder(name) for name in NAV_STREAMS}
+    garbage = after_batch(10.0 * np.arange(N_GARBAGE))
     start = control.start_document('log-test', run, 'fixed-wing', TRUTH_EVERY, 2000,
                                    ('nav', 'record'))
-    timed = []                          # (t, order, (topic, payload))
-    k = n_gps = 0
-    for item in stream(run):
-        if item[0] == 'gps':
-            timed.append((item[1]['t_avail_s'], len(timed), frame('gps', gps_message(item[1]))))
-            n_gps += 1
+    traffic = [('control', control.encode(start))]
+    b = -1
+    for s in bench:
+        traffic.append((s.stream, s.payload))
+        if s.stream != 'imu':
             continue
-        t = item[1]
-        timed.append((t, len(timed), frame('imu', imu_message(k, t, item[2], n_gps))))
-        if k % TRUTH_EVERY == 0:
-            for topic, msg in zip(('truth', 'truth/hil'), truth_messages(k // TRUTH_EVERY,
-                                                                          run.truth[k])):
-                timed.append((t, len(timed), frame(topic, msg)))
-        k += 1
-    for seq, rec in enumerate(res.states):
-        for topic, msg in zip(('nav/state', 'nav/sigma'), nav_messages(seq, rec)):
-            timed.append((rec['t_s'], len(timed), frame(topic, msg)))
-    for seq, rec in enumerate(res.innovations):
-        timed.append((rec['t_s'] + 0.05, len(timed), frame('nav/innovation',
-                                                             innovation_message(seq, rec))))
-    for i in range(N_GARBAGE):
-        timed.append((10.0 * i, len(timed), ('imu', b'\x01garbage' * (i + 1))))
-    traffic = [('control', control.encode(start))] + [item for *_, item in sorted(timed)]
-    counts = {}
-    for topic, payload in traffic[1:]:
-        counts[topic] = counts.get(topic, 0) + 1
-    counts['imu'] -= N_GARBAGE
+        b += 1
+        for name in NAV_STREAMS:
+            records, batch = nav[name]
+            if (batch == b).any():
+                traffic.append((name, encoders[name].frames(records[batch == b])))
+        for i in np.flatnonzero(garbage == b):
+            traffic.append(('imu', b'\x01garbage' * (i + 1)))
+    counts = {**published(bench), 'nav/state': len(state), 'nav/sigma': len(sigma),
+              'nav/innovation': len(nav['nav/innovation'][0])}
     t_end = float(run.truth['t_s'][-1])
     for role, streams in (('bench', ('imu', 'gps', 'truth', 'truth/hil')),
-                          ('nav', ('nav/state', 'nav/sigma', 'nav/innovation'))):
+                          ('nav', NAV_STREAMS)):
         extra = {'summary': res.summary} if role == 'nav' else {}
         traffic.append(('control', control.encode(control.end_document(
             role, 'log-test', t_end, {s: counts[s] for s in streams}, **extra))))
@@ -93,7 +94,8 @@ def test_read_run_gives_back_what_was_recorded(recorded):
     assert log.imu_count == len(run.imu) == counts['imu']
     assert log.nav_summary == json.loads(control.encode(res.summary))
     m = log.messages
-    # every published message is in the log; the garbage is counted apart
+    # every published message is in the log; the garbage is counted apart (messages are
+    # frames: the recorder logs each frame of a batched bus sample as one message)
     assert m['published'] == m['received'] == sum(counts.values()) and m['lost'] == 0
     assert m['reordered'] == 0
     assert m['malformed'] == N_GARBAGE == summary['malformed_total']
@@ -151,7 +153,7 @@ def test_files_that_are_no_run_logs_are_refused(recorded, tmp_path):
     only_truth = tmp_path / 'only_truth.mcap'
     out = LogWriter(only_truth)
     run = recorded[1]
-    out.frame('truth', truth_messages(0, run.truth[0])[0], 0.0, 0)
+    out.frames('truth', codec('truth'), truth_records(0, run.truth[:1]), [0.0], [0])
     out.close()
     with pytest.raises(LogError, match='no nav/state, control channel'):
         read_run(only_truth)
@@ -159,13 +161,13 @@ def test_files_that_are_no_run_logs_are_refused(recorded, tmp_path):
 
 def test_nan_in_a_nav_state_reads_back_as_nan(tmp_path, recorded):
     _, run, res, _, _ = recorded
-    rec = res.states[0].copy()
-    rec['lat_rad'], rec['sigma_v'][1] = np.nan, np.inf
+    rec = res.states[:1].copy()
+    rec['lat_rad'][0], rec['sigma_v'][0, 1] = np.nan, np.inf
     out = LogWriter(tmp_path / 'nan.mcap')
     out.document('control', control.start_document('nan', run, 'paper', 10, 10, ('nav',)), 0.0)
-    out.frame('truth', truth_messages(0, run.truth[0])[0], 0.0, 0)
-    for topic, msg in zip(('nav/state', 'nav/sigma'), nav_messages(0, rec)):
-        out.frame(topic, msg, 0.0, 0)
+    out.frames('truth', codec('truth'), truth_records(0, run.truth[:1]), [0.0], [0])
+    for topic, records in zip(('nav/state', 'nav/sigma'), nav_records(0, rec)):
+        out.frames(topic, codec(topic), records, [0.0], [0])
     out.close()
     log = read_run(tmp_path / 'nan.mcap')
     # JSON has no NaN: the recorder writes null, the reader restores NaN (inf too)

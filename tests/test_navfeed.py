@@ -1,46 +1,44 @@
 """The nav's ordering logic without a bus: whatever order the streams arrive in, the nav
-applies the sequence gfbench.pipeline.stream() defines, so its output is the offline one."""
+applies the sequence gfbench.pipeline.stream() defines, so its output is the offline one.
+
+The payloads are the bench's own (bus_fixtures.bench_payloads): IMU batches of 10 samples
+(0.1 s) per bus sample, so reordering, delaying and dropping happen a bus sample at a time."""
 import numpy as np
 
-from bus_fixtures import air_profile, offline, short_profile  # noqa: F401 (fixtures)
+from bus_fixtures import (air_profile, bench_payloads, offline, published,  # noqa: F401
+                          short_profile)
 from gfbench import control
 from gfbench.navproc import NavFeed
-from gfbench.pipeline import stream
-from gfbench.wire import Link, gps_message, imu_message, innovation_record, nav_record
+from gfbench.wire import decode, innovations_from, nav_from
 
 RNG = np.random.default_rng(7)
+BATCH = 10                          # IMU samples per bus sample (the bench's default)
 
 
-def bench_payloads(run):
-    """(stream, payload) in the bench's publication order, and the published counts."""
-    imu_link, gps_link = Link(), Link()
-    out = [('control', control.encode(control.start_document('t', run, 'fixed-wing', 10, 2000,
-                                                             ('nav',))))]
-    k = n_gps = 0
-    for item in stream(run):
-        if item[0] == 'gps':
-            out.append(('gps', gps_link.frame(gps_message(item[1]))))
-            n_gps += 1
-        else:
-            out.append(('imu', imu_link.frame(imu_message(k, item[1], item[2], n_gps))))
-            k += 1
-    end = control.end_document('bench', 't', 0.0, {'imu': k, 'gps': n_gps})
-    return out, ('control', control.encode(end))
+def nav_payloads(run):
+    """(stream, payload) the nav receives, in the bench's publication order, the start
+    document first; and the bench's end document. The nav subscribes to imu and gps only
+    (NavNode): the truth streams are not its."""
+    samples = [s for s in bench_payloads(run, every=10, batch=BATCH) if s.stream in ('imu', 'gps')]
+    start = control.start_document('t', run, 'fixed-wing', 10, 2000, ('nav',))
+    end = control.end_document('bench', 't', 0.0, published(samples, ('imu', 'gps')))
+    return ([('control', control.encode(start))] + [(s.stream, s.payload) for s in samples],
+            ('control', control.encode(end)))
 
 
 def feed(payloads, end, stall_after=None):
     """Run a NavFeed over payloads; (states, innovations, end document)."""
     out = {}
-    f = NavFeed(lambda name, msg: out.setdefault(name, []).append(msg), lambda n, t: None,
-                lambda text: None)
+    f = NavFeed(lambda name, records: out.setdefault(name, []).append(records),
+                lambda n, t: None, lambda text: None)
     for i, (name, payload) in enumerate(payloads):
         f.handle(name, payload)
         if stall_after is not None and i == stall_after:
             f.give_up()             # what NavNode does when nothing arrives for STALL_S
     f.handle(*end)
     doc = f.finish()
-    states = np.array([nav_record(a, b) for a, b in zip(out['nav/state'], out['nav/sigma'])])
-    return states, np.array([innovation_record(m) for m in out['nav/innovation']]), doc
+    states = nav_from(np.concatenate(out['nav/state']), np.concatenate(out['nav/sigma']))
+    return states, innovations_from(np.concatenate(out['nav/innovation'])), doc
 
 
 def symmetric(S):
@@ -57,10 +55,12 @@ def assert_same_as_offline(states, innovations, res):
 
 def test_delayed_and_early_fixes_give_the_offline_result(short_profile):
     run, res = offline(short_profile, 1)
-    payloads, end = bench_payloads(run)
-    # every GPS fix moves up to 300 samples later, some move up to 50 earlier: the kinds
-    # of cross-key reordering zenoh shows between subscribers
-    keyed = [(i + (RNG.integers(-50, 300) if name == 'gps' else 0), i, (name, p))
+    payloads, end = nav_payloads(run)
+    # every GPS fix moves up to 300 IMU samples later, some move up to 50 earlier: the
+    # kinds of cross-key reordering zenoh shows between subscribers; positions count bus
+    # samples, BATCH IMU samples each, so that is up to 30 later and 5 earlier
+    keyed = [(i + (RNG.integers(-50 // BATCH, 300 // BATCH) if name == 'gps' else 0), i,
+              (name, p))
              for i, (name, p) in enumerate(payloads[1:], 1)]
     shuffled = [payloads[0]] + [item for _, _, item in sorted(keyed)]
     assert shuffled != payloads
@@ -71,18 +71,25 @@ def test_delayed_and_early_fixes_give_the_offline_result(short_profile):
 
 def test_data_ahead_of_the_start_document_is_kept(air_profile):
     run, res = offline(air_profile, 2)
-    payloads, end = bench_payloads(run)
-    # the first 200 samples overtake the start document: they wait for it
-    reordered = payloads[1:201] + payloads[:1] + payloads[201:]
+    payloads, end = nav_payloads(run)
+    # the first 200 IMU samples (and the fixes among them) overtake the start document:
+    # they wait for it; that is the first 200 / BATCH IMU bus samples
+    n = [i for i, (name, _) in enumerate(payloads) if name == 'imu'][200 // BATCH - 1] + 1
+    assert sum(name == 'imu' for name, _ in payloads[1:n]) * BATCH == 200
+    reordered = payloads[1:n] + payloads[:1] + payloads[n:]
     assert_same_as_offline(*feed(reordered, end)[:2], res)
 
 
 def test_a_lost_fix_does_not_stall_the_nav(short_profile):
     run, res = offline(short_profile, 1)
-    payloads, end = bench_payloads(run)
+    payloads, end = nav_payloads(run)
     lost = [i for i, (name, _) in enumerate(payloads) if name == 'gps'][50]
+    # GPS at 1 Hz is 10 IMU bus samples between fixes, so each fix goes out in a bus sample
+    # of its own: dropping this one loses exactly one fix
+    assert len(decode(payloads[lost][1], 'gps')[0]) == 1
     kept = payloads[:lost] + payloads[lost + 1:]
-    states, _, doc = feed(kept, end, stall_after=lost + 500)
+    # the stall is noticed 500 IMU samples later: 500 / BATCH bus samples
+    states, _, doc = feed(kept, end, stall_after=lost + 500 // BATCH)
     # the nav carries on to the end and reports the fix as lost
     assert len(states) == len(res.states)
     assert doc['consumed'] == len(run.imu)

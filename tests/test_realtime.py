@@ -68,6 +68,9 @@ def test_realtime_fly_keeps_to_the_wall_clock(router, tmp_path):
         # the test's own clock on the IMU stream: independent of the bench's pacing code
         sub = session.declare_subscriber(  # noqa: F841 (kept alive to the end)
             RunKeys(run_id).stream('imu'), lambda s: arrivals.append(time.monotonic()))
+        fixes = []
+        gps_sub = session.declare_subscriber(  # noqa: F841
+            RunKeys(run_id).stream('gps'), lambda s: fixes.append(time.monotonic()))
         fly = Fly(profile, tmp_path / 'rt.mcap', '--realtime', '--verbose', '--connect', router,
                   '--run-id', run_id)
         code, out, err = fly.wait(120)
@@ -76,9 +79,12 @@ def test_realtime_fly_keeps_to_the_wall_clock(router, tmp_path):
     assert len(arrivals) == 2001
     span = arrivals[-1] - arrivals[0]
     assert span == pytest.approx(20.0, rel=0.05), span
-    # the nav states its latency figures and its missed deadlines at the end of the run
-    m = re.search(r'nav: real time: latency ms mean ([\d.-]+), p50 [\d.-]+, p99 ([\d.-]+), '
-                  r'max [\d.-]+; (\d+) of 2001 samples missed', err)
-    assert m, err
+    # the 1 Hz fixes are paced too, one bus sample each, as a receiver delivers them
+    assert len(fixes) == 21
+    assert fixes[-1] - fixes[0] == pytest.approx(20.0, rel=0.05)
+    # fly's summary states the nav's latency figures and its missed deadlines
+    m = re.search(r'^real time: latency ms mean ([\d.-]+), p50 [\d.-]+, p99 ([\d.-]+), '
+                  r'max ([\d.-]+); (\d+) of 2001 samples missed', out, re.M)
+    assert m, out
     # on loopback, a paced sample reaches the nav well inside one 10 ms IMU period
     assert float(m.group(1)) < 10.0, m.group(0)

@@ -70,7 +70,7 @@ def synthetic(log, seed=7, inflate=None, on_ground=True):
     summary = {'fixes': 0, 'rejected': 0, 'nis_mean': None, 'diverged': False,
                'diverged_at_s': None, 'divergence_reason': None}
     return RunLog('<synthetic>', log.meta, T, log.gps, 0, S, np.zeros(0, INNOVATION_DTYPE),
-                  summary, log.messages, False, ())
+                  summary, log.messages, None, False, ())
 
 
 def binomial_slack(p, n, z=5.0):

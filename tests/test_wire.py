@@ -1,5 +1,6 @@
-"""MAVLink wire format: every record round-trips bit-exact (doubles) or at its stated
-resolution (HIL messages), and malformed samples are classified."""
+"""MAVLink wire format: every record round-trips through frames bit-exact (doubles) or at its
+stated resolution (HIL messages), whole batches at a time, and malformed frames are
+classified. (tests/test_mavcodec.py checks the frames against pymavlink's.)"""
 import numpy as np
 import pytest
 
@@ -8,19 +9,22 @@ from bench.sensors import GPS_DTYPE, GpsReceiver, gps_fixes
 from bench.truth import TRUTH_DTYPE
 from gfbench.integrity import BusHealth, SeqTracker
 from gfbench.mavdialect import dialect
-from gfbench.wire import (MAX_SENSORS, STREAMS, FrameDecoder, GpsContext, Link, MalformedFrame,
-                          WireError, gps_fix, gps_message, imu_message, imu_sample,
-                          innovation_message, innovation_record, message_id, nav_messages,
-                          nav_record, truth_messages, truth_record)
+from gfbench.wire import (MAX_SENSORS, Encoder, GpsContext, WireError, decode, gps_from,
+                          gps_records, hil_records, imu_records, innovation_records,
+                          innovations_from, message_id, nav_from, nav_records, truth_from,
+                          truth_records)
 from nav.filter import INNOVATION_DTYPE, nav_dtype
 from nav.sensor_spec import G0
 
 RNG = np.random.default_rng(20260613)
 
 
-def over_the_wire(msg, name):
-    """msg packed into a frame and parsed back, as a receiver of stream name would."""
-    return FrameDecoder().decode(Link().frame(msg), message_id(STREAMS[name]))
+def over_the_wire(records, name):
+    """Wire records packed into one bus sample (a batch of frames) and parsed back, as a
+    receiver of stream name would; every frame must come back intact."""
+    back, seqs, errors = decode(Encoder(name).frames(records), name)
+    assert not errors and seqs == [k % 256 for k in range(len(records))]   # 8-bit header seq
+    return back
 
 
 def awkward_doubles(n):
@@ -49,45 +53,47 @@ def random_truth(n):
 
 @pytest.mark.parametrize('m', [6, MAX_SENSORS])
 def test_imu_round_trip_is_bit_exact(m):
-    A = awkward_doubles(m)
-    s = imu_sample(over_the_wire(imu_message(123456, 1234.56, A, 1234), 'imu'))
+    A = awkward_doubles(3 * m).reshape(3, m)
+    back = over_the_wire(imu_records(123456, [1234.56, 1234.57, 1234.58], A, [1234] * 3), 'imu')
     # doubles on the wire: every bit of the outputs survives (float32 would cost ~0.1 ug,
     # which ruins a gyro-free attitude)
-    assert s.A.tobytes() == A.tobytes()
-    assert (s.t_s, s.seq, s.gps_before) == (1234.56, 123456, 1234)
+    assert back['accel'][:, :m].tobytes() == A.tobytes() and np.all(back['count'] == m)
+    assert back['seq'].tolist() == [123456, 123457, 123458]
+    assert back['t_s'].tolist() == [1234.56, 1234.57, 1234.58]
+    assert back['gps_before'].tolist() == [1234] * 3
 
 
 def test_imu_holds_at_most_12_sensors():
     with pytest.raises(WireError, match='at most 12'):
-        imu_message(0, 0.0, np.zeros(MAX_SENSORS + 1), 0)
+        imu_records(0, [0.0], np.zeros((1, MAX_SENSORS + 1)), [0])
 
 
 def test_truth_round_trip_is_bit_exact():
-    for rec in random_truth(50):
-        back = truth_record(over_the_wire(truth_messages(7, rec)[0], 'truth'))
-        # GF_TRUTH is the full record in doubles: scoring needs it unrounded
-        assert back.tobytes() == rec.tobytes()
+    rec = random_truth(50)
+    back = truth_from(over_the_wire(truth_records(7, rec), 'truth'))
+    # GF_TRUTH is the full record in doubles: scoring needs it unrounded
+    assert back.tobytes() == rec.tobytes()
 
 
 def test_hil_state_quaternion_at_its_resolution():
-    for rec in random_truth(50):
-        m = over_the_wire(truth_messages(7, rec)[1], 'truth/hil')
+    recs = random_truth(50)
+    for m, rec in zip(over_the_wire(hil_records(recs), 'truth/hil'), recs):
         # the int fields are rounded to their unit: half a unit at most (1e-7 deg, 1 mm,
         # 1 cm/s, 1 mG); the float32 ones carry 24 bits
-        assert abs(m.lat / 1e7 - np.degrees(rec['lat_rad'])) <= 0.5e-7 * (1 + 1e-9)
-        assert abs(m.lon / 1e7 - np.degrees(rec['lon_rad'])) <= 0.5e-7 * (1 + 1e-9)
-        assert abs(m.alt / 1e3 - rec['h_m']) <= 0.5e-3 + 1e-9
-        v = np.array([m.vx, m.vy, m.vz]) / 100
+        assert abs(m['lat'] / 1e7 - np.degrees(rec['lat_rad'])) <= 0.5e-7 * (1 + 1e-9)
+        assert abs(m['lon'] / 1e7 - np.degrees(rec['lon_rad'])) <= 0.5e-7 * (1 + 1e-9)
+        assert abs(m['alt'] / 1e3 - rec['h_m']) <= 0.5e-3 + 1e-9
+        v = np.array([m['vx'], m['vy'], m['vz']]) / 100
         inside = np.abs(rec['v_n']) < 327.67
         assert np.all(np.abs(v - rec['v_n'])[inside] <= 0.005 + 1e-12)
         # beyond int16 the velocity saturates (this message is informative only)
         assert np.all(np.abs(v[~inside]) == pytest.approx(327.67, abs=0.01))
-        acc = np.array([m.xacc, m.yacc, m.zacc])
+        acc = np.array([m['xacc'], m['yacc'], m['zacc']])
         assert np.all(np.abs(acc - 1e3 * rec['f_b'] / G0) <= 0.5 + 1e-9)
-        np.testing.assert_allclose(m.attitude_quaternion, rec['q_nb'], rtol=0, atol=6e-8)
-        np.testing.assert_allclose([m.rollspeed, m.pitchspeed, m.yawspeed], rec['omega_ib_b'],
-                                   rtol=6e-8, atol=1e-30)
-        assert m.time_usec == round(rec['t_s'] * 1e6)
+        np.testing.assert_allclose(m['attitude_quaternion'], rec['q_nb'], rtol=0, atol=6e-8)
+        np.testing.assert_allclose([m['rollspeed'], m['pitchspeed'], m['yawspeed']],
+                                   rec['omega_ib_b'], rtol=6e-8, atol=1e-30)
+        assert m['time_usec'] == round(rec['t_s'] * 1e6)
 
 
 def assert_same_fixes(got, expected):
@@ -114,52 +120,53 @@ def test_gps_fixes_cross_the_bus_bit_identical(imu_rate, gps_rate, latency):
     r = GpsReceiver()
     ctx = GpsContext(imu_rate, latency, r.sigma_lat_rad, r.sigma_lon_rad, r.sigma_h_m,
                      r.sigma_v_mps)
-    back = np.array([gps_fix(over_the_wire(gps_message(f), 'gps'), ctx) for f in fixes])
+    back = gps_from(over_the_wire(gps_records(fixes), 'gps'), ctx)
     # every field, every bit: the nav gets the same fix over the bus as offline
     assert_same_fixes(back, fixes)
 
 
 def test_gps_velocity_beyond_int16_is_refused():
-    fix = np.zeros((), GPS_DTYPE)
+    fix = np.zeros(1, GPS_DTYPE)
     fix['v_n'] = (400.0, 0.0, 0.0)
     # a saturated fix would be a wrong measurement: refuse it, naming the field
     with pytest.raises(WireError, match='GPS velocity'):
-        gps_message(fix)
+        gps_records(fix)
 
 
 @pytest.mark.parametrize('m', [6, MAX_SENSORS])
 def test_nav_state_round_trip_is_bit_exact(m):
     dt = nav_dtype(m)
-    rec = np.zeros((), dt)
+    rec = np.zeros(4, dt)
     for name in dt.names:
         if name != 'aligning':
-            rec[name] = awkward_doubles(max(int(np.prod(dt[name].shape)), 1)).reshape(dt[name].shape)
-    rec['aligning'] = True
-    state, sigma = nav_messages(42, rec)
-    back = nav_record(over_the_wire(state, 'nav/state'), over_the_wire(sigma, 'nav/sigma'))
+            size = 4 * max(int(np.prod(dt[name].shape)), 1)
+            rec[name] = awkward_doubles(size).reshape((4,) + dt[name].shape)
+    rec['aligning'] = [True, False, True, False]
+    state, sigma = nav_records(42, rec)
+    back = nav_from(over_the_wire(state, 'nav/state'), over_the_wire(sigma, 'nav/sigma'))
     # the solution and its sigmas in doubles: bus and offline nav outputs compare as is
     assert back.dtype == dt and back.tobytes() == rec.tobytes()
 
 
 def test_nav_state_and_sigma_must_match():
-    rec = np.zeros((), nav_dtype(6))
-    state, _ = nav_messages(1, rec)
-    _, sigma = nav_messages(2, rec)
+    rec = np.zeros(1, nav_dtype(6))
+    state, _ = nav_records(1, rec)
+    _, sigma = nav_records(2, rec)
     with pytest.raises(WireError, match='does not belong'):
-        nav_record(state, sigma)
+        nav_from(state, sigma)
 
 
 def test_innovation_round_trip():
-    rec = np.zeros((), INNOVATION_DTYPE)
+    rec = np.zeros(1, INNOVATION_DTYPE)
     M = RNG.normal(size=(6, 6))
     rec['S'] = M @ M.T * (1 + 2 ** -52) + np.diag(RNG.uniform(1, 2, 6))
     rec['nu'], rec['nis'], rec['accepted'] = awkward_doubles(6), 7.25, True
-    back = innovation_record(over_the_wire(innovation_message(3, rec), 'nav/innovation'))
+    back = innovations_from(over_the_wire(innovation_records(3, rec), 'nav/innovation'))
     # S travels as its upper triangle and comes back as the full symmetric matrix
-    S = np.triu(rec['S']) + np.triu(rec['S'], 1).T
-    assert back['S'].tobytes() == S.tobytes()
+    S = np.triu(rec['S'][0]) + np.triu(rec['S'][0], 1).T
+    assert back['S'][0].tobytes() == S.tobytes()
     assert back['nu'].tobytes() == rec['nu'].tobytes()
-    assert (back['t_s'], back['nis'], back['accepted']) == (rec['t_s'], 7.25, True)
+    assert (back['t_s'][0], back['nis'][0], back['accepted'][0]) == (rec['t_s'][0], 7.25, True)
 
 
 def test_every_dialect_message_fits_a_frame():
@@ -179,30 +186,34 @@ def frame_with_id(msg_id, payload=b'\x01' * 8, seq=0):
 
 
 def test_malformed_samples_are_classified_and_counted():
-    good = Link().frame(imu_message(0, 0.0, np.ones(6), 0))
+    enc = Encoder('imu')
+    good = enc.frames(imu_records(0, [0.0], np.ones((1, 6)), [0]))
+    good2 = enc.frames(imu_records(1, [0.01], np.ones((1, 6)), [0]))
     bad_crc = bytearray(good)
     bad_crc[20] ^= 0x55
+    gps = Encoder('gps').frames(gps_records(np.zeros(1, GPS_DTYPE)))
     samples = {
-        'garbage': [RNG.bytes(n) for n in (1, 30, 200)] + [b'\xfe' + good[1:],  # MAVLink 1 marker
-                                                           good + b'\x00'],      # trailing byte
+        'garbage': [RNG.bytes(n) for n in (1, 30, 200)] + [b'\xfe' + good[1:]],  # MAVLink 1 marker
         'bad_crc': [bytes(bad_crc)],
         'unknown_id': [frame_with_id(99999)],
         'truncated': [good[:-3], good[:5], b''],
-        'unexpected': [Link().frame(gps_message(np.zeros((), GPS_DTYPE)))],
+        'unexpected': [gps],
     }
     samples['garbage'] = [s for s in samples['garbage'] if s[:1] != b'\xfd']   # random: not a frame
-    decoder, health = FrameDecoder(), BusHealth(log=lambda msg: None)
-    expect = message_id('GF_IMU')
+    health = BusHealth(log=lambda msg: None)
     for kind, payloads in samples.items():
         for p in payloads:
-            with pytest.raises(MalformedFrame) as err:
-                decoder.decode(p, expect)
-            assert err.value.kind == kind, (kind, p[:12], err.value)
-            health.bad('imu', err.value)
-    # a good frame after all that still parses: no state is carried from bad samples
-    assert decoder.decode(good, expect).seq == 0
+            records, _, errors = decode(p, 'imu')
+            # nothing of it is taken for a sample, and the one error says what it was
+            assert len(records) == 0 and [e.kind for e in errors] == [kind], (kind, p[:12])
+            health.bad('imu', errors[0])
     counts = health.summary()['malformed']
     assert counts == {kind: len(p) for kind, p in samples.items()}
+    # inside a batch, a damaged frame costs that frame only, and bytes after the last whole
+    # frame are one error: the good frames around them are kept, in order
+    records, seqs, errors = decode(good + bytes(bad_crc) + good2 + b'\x00', 'imu')
+    assert records['seq'].tolist() == [0, 1] and seqs == [0, 1]
+    assert [e.kind for e in errors] == ['garbage', 'bad_crc']
 
 
 def test_sequence_tracking_unwraps_8_bit_and_spots_gaps_and_reordering():
