@@ -1,5 +1,6 @@
-# One image for every gfbench role (router, bench, nav, recorder): docker-compose.yml picks
-# the role by its command and the endpoints by GFBENCH_* variables (gfbench/env.py).
+# One image for every gfbench role (router, bench, nav, recorder, mavlink-bridge):
+# docker-compose.yml picks the role by its command and the endpoints by GFBENCH_* variables
+# (gfbench/env.py).
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
 

@@ -1,6 +1,8 @@
 # A gfbench run in containers: one router, the bench, the nav and the recorder, all from
 # one image (Dockerfile). `docker compose up --build`; the MCAP lands in ./logs/.
 # Set the run with GFBENCH_RUN_ID, GFBENCH_PROFILE, GFBENCH_SEED (shell or .env file).
+# The MAVLink bridge starts only when asked: `docker compose --profile hil up`, relaying to
+# GFBENCH_UDP (HOST:PORT, default the docker host's port 14550, a ground station's).
 x-gfbench: &gfbench
   image: gfbench:latest
   pull_policy: never              # built locally by the router service, never pulled
@@ -40,3 +42,10 @@ services:
       <<: *client-env
       GFBENCH_PROFILE: ${GFBENCH_PROFILE:-c172x-takeoff-pattern}
       GFBENCH_SEED: ${GFBENCH_SEED:-1}
+
+  bridge:
+    <<: *gfbench
+    profiles: [hil]                 # not part of a plain `docker compose up`
+    command: ["mavlink-bridge", "--udp", "${GFBENCH_UDP:-host.docker.internal:14550}"]
+    extra_hosts:
+      - host.docker.internal:host-gateway   # the docker host by name, on Linux too

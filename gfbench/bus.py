@@ -61,6 +61,8 @@ class BusConfig:
         c = zenoh.Config() if self.config_file is None else _config_file(self.config_file)
         c.insert_json5('mode', json.dumps(self.mode))
         c.insert_json5('scouting/multicast/enabled', 'false')
+        # with no scouting there is nothing to wait for: zenoh would spend 0.5 s in open()
+        c.insert_json5('scouting/delay', '0')
         c.insert_json5('connect/endpoints', json.dumps(list(self.connect)))
         c.insert_json5('listen/endpoints', json.dumps(list(self.listen)))
         return c
@@ -77,8 +79,24 @@ def open_session(cfg: BusConfig):
     try:
         return zenoh.open(cfg.zenoh_config())
     except zenoh.ZError as e:
-        where = ', '.join(cfg.connect or cfg.listen)
-        raise BusError(f"cannot join the zenoh bus as a {cfg.mode} ({where}): {e}") from None
+        endpoints = cfg.connect or cfg.listen
+        config = f"zenoh config {cfg.config_file}" if cfg.config_file else "no zenoh config file"
+        reason = str(e).strip().rstrip('.')
+        raise BusError(f"cannot join the zenoh bus as a {cfg.mode} ({', '.join(endpoints)}; "
+                       f"{config}): {reason}{_tls_hint(cfg.mode, endpoints)}") from None
+
+
+def _tls_hint(mode, endpoints):
+    """What a tls/ endpoint needs from the config file: zenoh's own error for a refused
+    handshake says only that it could not connect."""
+    if not any(e.startswith('tls/') for e in endpoints):
+        return ''
+    if mode == 'router':
+        return ("; a tls/ listen endpoint needs transport/link/tls/listen_certificate and "
+                "listen_private_key (PEM files) in the zenoh config")
+    return ("; a tls/ endpoint needs transport/link/tls/root_ca_certificate in the zenoh "
+            "config naming the CA that signed the router's certificate, and the endpoint's "
+            "host among that certificate's names (or verify_name_on_connect: false)")
 
 
 def free_local_endpoint():

@@ -65,6 +65,7 @@ class FlyOptions:
     verbose: bool = False               # echo the children's stderr
     progress: bool | None = None        # None: a bar on a terminal, plain lines otherwise
     config: str | None = None           # zenoh client config of this process and its children
+    router_config: str | None = None    # zenoh config of the embedded router (auth, ACL)
     realtime: bool = False              # the bench publishes at the wall-clock rate
 
 
@@ -90,6 +91,9 @@ def make_run_id(profile_name, seed):
 def fly(opts: FlyOptions, err=sys.stderr):
     """Fly one run in child processes; a FlyResult, whether it completed or failed."""
     t0 = time.perf_counter()
+    if opts.connect and opts.router_config:
+        raise BusError("--router-config configures the embedded router, and with --connect "
+                       "there is none: give the config to that router (gfbench router --config)")
     profile = load_profile(opts.profile)
     truth_every(profile, opts.truth_rate_hz)        # bad options fail here, not in a child
     ensure_generated()      # once here, not raced by three children
@@ -98,7 +102,7 @@ def fly(opts: FlyOptions, err=sys.stderr):
     mcap = Path(opts.out or Path('logs') / f'{run_id}.mcap')
     mcap.parent.mkdir(parents=True, exist_ok=True)
     endpoints = opts.connect or (free_local_endpoint(),)
-    router = None if opts.connect else open_session(router_config(endpoints))
+    router = None if opts.connect else open_session(router_config(endpoints, opts.router_config))
     children = []
     try:
         with open_session(BusConfig(connect=endpoints, config_file=opts.config)) as session:
@@ -309,6 +313,9 @@ def add_arguments(p):
     p.add_argument('--connect', action='append', metavar='ENDPOINT',
                    help='use this zenoh router instead of an embedded one (repeatable)')
     add_config_argument(p)
+    p.add_argument('--router-config', metavar='FILE.json5',
+                   help="a zenoh config file for the embedded router (user/password, access "
+                        "control); --config then gives this process and its children theirs")
     p.add_argument('--run-id', type=run_id_argument, help='the run id (default: made up)')
     p.add_argument('--truth-rate', type=float, default=DEFAULT_TRUTH_RATE_HZ, metavar='HZ',
                    help=f'truth publication rate (default {DEFAULT_TRUTH_RATE_HZ:g} Hz)')
@@ -323,7 +330,8 @@ def add_arguments(p):
 def run(args):
     opts = FlyOptions(args.profile, args.seed, args.grade, args.filter_mode, args.out,
                       tuple(args.connect or ()), args.run_id, args.truth_rate, args.window,
-                      args.verbose, config=args.config, realtime=args.realtime)
+                      args.verbose, config=args.config, realtime=args.realtime,
+                      router_config=args.router_config)
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         return guarded('fly', lambda: _report(fly(opts), args.json))

@@ -6,10 +6,12 @@ gfbench.benchmarks' BENCHMARKS use.
 """
 import io
 import tempfile
+import time
 from pathlib import Path
 
 from bench.truth import bare_stepping_s
 
+from . import score
 from .fly import FlyOptions, fly
 
 TARGET_RATIO = 2.0
@@ -20,13 +22,17 @@ def measure(profile, seed=1):
     of the profile (a bench.profile.Profile) next to bare stepping of it."""
     bare = bare_stepping_s(profile)
     with tempfile.TemporaryDirectory(prefix='gfbench-flybench-') as tmp:
+        t0 = time.perf_counter()
         result = fly(FlyOptions(profile.path, seed, out=Path(tmp) / 'run.mcap', progress=False),
                      err=io.StringIO())
-    if not result.ok:
-        raise RuntimeError(f"fly {profile.name} seed {seed} failed: {result.failure}")
+        if not result.ok:
+            raise RuntimeError(f"fly {profile.name} seed {seed} failed: {result.failure}")
+        score.score(result.runlog)
+        total = time.perf_counter() - t0
     n = result.runlog.messages['published']
-    return {'profile': profile.name, 'seed': seed, 'fly_s': result.wall_s,
-            'bare_jsbsim_s': bare, 'ratio': result.wall_s / bare, 'target_ratio': TARGET_RATIO,
+    # the whole command's work: the run, reading its MCAP back and scoring it
+    return {'profile': profile.name, 'seed': seed, 'fly_s': total, 'run_s': result.wall_s,
+            'bare_jsbsim_s': bare, 'ratio': total / bare, 'target_ratio': TARGET_RATIO,
             'messages': n, 'messages_per_s': n / result.wall_s,
             'imu_samples': result.runlog.imu_count}
 
@@ -34,6 +40,7 @@ def measure(profile, seed=1):
 def fly_wall_time(profile):
     m = measure(profile)
     return [("gfbench fly (bus, 4 processes)",
-             f"{m['fly_s']:.1f} s, {m['messages_per_s']:,.0f} msg/s",
+             f"{m['fly_s']:.1f} s (run {m['run_s']:.1f} s + log read and score), "
+             f"{m['messages_per_s']:,.0f} msg/s",
              f"bare JSBSim {m['bare_jsbsim_s']:.1f} s", f"ratio {m['ratio']:.1f}, target <= "
              f"{TARGET_RATIO:g}")]

@@ -1,32 +1,59 @@
-"""Router security from zenoh's own configuration file (--config): user/password
-authentication and access control by key expression. Loopback only, free ports."""
+"""Router security from zenoh's own configuration file (--config, fly --router-config):
+user/password authentication, TLS with a throwaway CA, access control by key expression.
+Loopback only, free ports."""
 import json
+import os
+import shutil
+import subprocess
+import sys
 import threading
 import time
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 
+from bus_fixtures import short_profile  # noqa: F401
 from gfbench import router as router_proc
-from gfbench.bus import BusConfig, BusError, free_local_endpoint, open_session
+from gfbench.bus import BusConfig, BusError, free_local_endpoint, open_session, router_config
+from gfbench.fly import FlyOptions, fly
+from gfbench.mcaplog import read_run
 
+ROOT = Path(__file__).resolve().parent.parent
 USERS = {'alice': 'alice-pw', 'bob': 'bob-pw'}
 
 
-def write_configs(tmp_path, access_control=None):
-    """The router's config (a dictionary of users, optional access control) and one client
-    config per user; their paths."""
+def write_json5(path, doc):
+    path.write_text(json.dumps(doc))
+    return path
+
+
+def tls_router_doc(cert, key):
+    return {'link': {'tls': {'listen_certificate': str(cert), 'listen_private_key': str(key)}}}
+
+
+def tls_client_doc(ca, **tls):
+    return {'link': {'tls': {'root_ca_certificate': str(ca), **tls}}}
+
+
+def write_configs(tmp_path, access_control=None, pki=None):
+    """The router's config (a dictionary of users, optional access control, with pki its
+    TLS certificate) and one client config per user (with pki trusting its CA); the
+    router's path."""
     dictionary = tmp_path / 'users.txt'
     dictionary.write_text(''.join(f'{u}:{p}\n' for u, p in USERS.items()))
     router_doc = {'transport': {'auth': {'usrpwd': {'dictionary_file': str(dictionary)}}}}
     if access_control:
         router_doc['access_control'] = access_control
-    (tmp_path / 'router.json5').write_text(json.dumps(router_doc))
-    for user, password in USERS.items():
-        doc = {'transport': {'auth': {'usrpwd': {'user': user, 'password': password}}}}
-        (tmp_path / f'{user}.json5').write_text(json.dumps(doc))
-    (tmp_path / 'mallory.json5').write_text(json.dumps(
-        {'transport': {'auth': {'usrpwd': {'user': 'alice', 'password': 'guess'}}}}))
-    return tmp_path / 'router.json5'
+    if pki:
+        router_doc['transport'] |= tls_router_doc(pki.cert, pki.key)
+    tls = tls_client_doc(pki.ca) if pki else {}
+    # file name -> login; mallory gives alice's name and a guess for her password
+    logins = {**{u: (u, p) for u, p in USERS.items()}, 'mallory': ('alice', 'guess')}
+    for name, (user, password) in logins.items():
+        usrpwd = {'user': user, 'password': password}
+        write_json5(tmp_path / f'{name}.json5', {'transport': {'auth': {'usrpwd': usrpwd}, **tls}})
+    return write_json5(tmp_path / 'router.json5', router_doc)
 
 
 def client(endpoint, config):
@@ -94,3 +121,167 @@ def test_access_control_keeps_a_client_out_of_another_runs_keys(tmp_path):
     # (so the silence is the rule's doing, not a dead connection)
     assert sorted(seen) == [('gfbench/run-a/imu', b'alice in run-a'),
                             ('gfbench/run-b/imu', b'bob in run-b')]
+
+
+# -- TLS ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Pki:
+    """A throwaway CA, a router certificate it signed for 127.0.0.1, one it signed for
+    another name, and a second CA that signed neither."""
+    ca: Path
+    cert: Path
+    key: Path
+    cert_elsewhere: Path
+    other_ca: Path
+
+
+def openssl(directory, *args):
+    done = subprocess.run(['openssl', *args], cwd=directory, capture_output=True, text=True,
+                          timeout=60)
+    if done.returncode:
+        pytest.fail(f"openssl {' '.join(args)} failed: {done.stderr.strip()}")
+
+
+def make_ca(directory, name):
+    openssl(directory, 'req', '-x509', '-newkey', 'ec', '-pkeyopt',
+            'ec_paramgen_curve:prime256v1', '-nodes', '-days', '1', '-subj', f'/CN={name}',
+            '-keyout', f'{name}.key', '-out', f'{name}.pem')
+    return directory / f'{name}.pem'
+
+
+def sign_server_cert(directory, ca, csr, out, alt_names):
+    ext = directory / f'{out}.ext'
+    ext.write_text(f'subjectAltName={alt_names}\n')
+    openssl(directory, 'x509', '-req', '-in', csr, '-CA', ca.name, '-CAkey',
+            ca.with_suffix('.key').name, '-CAcreateserial', '-days', '1', '-extfile',
+            ext.name, '-out', out)
+    return directory / out
+
+
+@pytest.fixture(scope='module')
+def pki(tmp_path_factory):
+    if shutil.which('openssl') is None:
+        pytest.skip("the TLS tests make their certificates with the openssl command-line "
+                    "tool, which is not on PATH (apt-get install openssl)")
+    d = tmp_path_factory.mktemp('pki')
+    ca, other_ca = make_ca(d, 'test-ca'), make_ca(d, 'other-ca')
+    openssl(d, 'req', '-new', '-newkey', 'ec', '-pkeyopt', 'ec_paramgen_curve:prime256v1',
+            '-nodes', '-subj', '/CN=gfbench-router', '-keyout', 'router.key',
+            '-out', 'router.csr')
+    return Pki(ca=ca, key=d / 'router.key',
+               cert=sign_server_cert(d, ca, 'router.csr', 'router.pem', 'IP:127.0.0.1'),
+               cert_elsewhere=sign_server_cert(d, ca, 'router.csr', 'elsewhere.pem',
+                                               'DNS:elsewhere.example'),
+               other_ca=other_ca)
+
+
+def free_tls_endpoint():
+    return free_local_endpoint().replace('tcp/', 'tls/', 1)
+
+
+def exchange(router, session, key='gfbench/tls/imu', timeout=5.0):
+    """The payloads that a subscriber on router received of session's puts (put again
+    every 0.1 s until one arrives: the router's subscription takes a round trip to be
+    known), as a set."""
+    seen = []
+    sub = router.declare_subscriber(key, lambda s: seen.append(s.payload.to_bytes()))
+    deadline = time.monotonic() + timeout
+    while not seen and time.monotonic() < deadline:
+        session.put(key, b'over tls')
+        time.sleep(0.1)
+    sub.undeclare()
+    return set(seen)
+
+
+def test_a_tls_router_admits_only_clients_that_trust_its_ca(pki, tmp_path):
+    endpoint = free_tls_endpoint()
+    router_file = write_json5(tmp_path / 'router.json5',
+                              {'transport': tls_router_doc(pki.cert, pki.key)})
+    trusting = write_json5(tmp_path / 'trusting.json5', {'transport': tls_client_doc(pki.ca)})
+    other = write_json5(tmp_path / 'other.json5', {'transport': tls_client_doc(pki.other_ca)})
+    with open_session(router_config((endpoint,), str(router_file))) as router:
+        # the CA that signed the router's certificate: the session opens and samples flow
+        with client(endpoint, trusting) as session:
+            assert exchange(router, session) == {b'over tls'}
+        # a CA that did not sign it: the handshake fails, and the message names the
+        # endpoint, the config file and the key to look at
+        with pytest.raises(BusError) as refused:
+            client(endpoint, other)
+        for part in ('cannot join', endpoint, str(other), 'root_ca_certificate'):
+            assert part in str(refused.value), part
+        # no CA at all (zenoh then trusts the public web roots only): refused too
+        with pytest.raises(BusError, match='no zenoh config file.*root_ca_certificate'):
+            open_session(BusConfig(connect=(endpoint,)))
+
+
+def test_a_tls_client_checks_the_routers_name(pki, tmp_path):
+    endpoint = free_tls_endpoint()
+    router_file = write_json5(tmp_path / 'router.json5',
+                              {'transport': tls_router_doc(pki.cert_elsewhere, pki.key)})
+    strict = write_json5(tmp_path / 'strict.json5', {'transport': tls_client_doc(pki.ca)})
+    lax = write_json5(tmp_path / 'lax.json5', {'transport': tls_client_doc(
+        pki.ca, verify_name_on_connect=False)})
+    with open_session(router_config((endpoint,), str(router_file))) as router:
+        # signed by the trusted CA, but for elsewhere.example, not the 127.0.0.1 dialled
+        with pytest.raises(BusError, match='cannot join'):
+            client(endpoint, strict)
+        # the name check is what refused it: without it the same certificate is accepted
+        with client(endpoint, lax) as session:
+            assert exchange(router, session) == {b'over tls'}
+
+
+def test_tls_with_a_wrong_password_is_refused(pki, tmp_path):
+    endpoint = free_tls_endpoint()
+    router_file = write_configs(tmp_path, pki=pki)
+    with open_session(router_config((endpoint,), str(router_file))) as router:
+        # the CA and the password right: admitted (so TLS itself is not what refuses below)
+        with client(endpoint, tmp_path / 'alice.json5') as session:
+            assert exchange(router, session) == {b'over tls'}
+        # the CA right, the password wrong: refused at zenoh.open
+        with pytest.raises(BusError, match='cannot join'):
+            client(endpoint, tmp_path / 'mallory.json5')
+
+
+def test_a_tls_router_without_its_certificate_says_which_keys(tmp_path):
+    # zenoh.open fails; the message names the endpoint, the file and the keys it lacks
+    empty = write_json5(tmp_path / 'router.json5', {})
+    endpoint = free_tls_endpoint()
+    with pytest.raises(BusError) as refused:
+        open_session(router_config((endpoint,), str(empty)))
+    for part in (endpoint, str(empty), 'listen_certificate', 'listen_private_key'):
+        assert part in str(refused.value), part
+
+
+# -- fly with a secured embedded router -----------------------------------------------------
+def gfbench_fly(*args, timeout):
+    return subprocess.run([sys.executable, '-m', 'gfbench.cli', 'fly', *args],
+                          capture_output=True, text=True, timeout=timeout, cwd=ROOT,
+                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+
+
+def test_fly_with_a_password_protected_embedded_router(short_profile, tmp_path):  # noqa: F811
+    router_file = write_configs(tmp_path)
+    out = tmp_path / 'secured.mcap'
+    # without a client config, fly's own session is refused by its own router: so the
+    # embedded router does require the password
+    refused = gfbench_fly(short_profile.path, '--router-config', str(router_file),
+                          '--out', str(out), timeout=60)
+    assert refused.returncode == 1 and 'cannot join the zenoh bus' in refused.stderr, \
+        refused.stderr
+    # with alice's config for fly and its children, the whole run completes
+    done = gfbench_fly(short_profile.path, '--router-config', str(router_file),
+                       '--config', str(tmp_path / 'alice.json5'), '--out', str(out),
+                       timeout=180)
+    assert done.returncode == 0, done.stderr
+    log = read_run(out)
+    # every IMU sample of the 90 s profile crossed the secured bus, none lost, and the
+    # nav published its solution all the way
+    assert log.imu_count == log.messages['streams']['imu']['published'] == 9001
+    assert log.messages['lost'] == 0 and not log.truncated
+    assert len(log.states) == log.messages['streams']['nav/state']['published'] > 0
+
+
+def test_fly_refuses_a_router_config_with_connect():
+    # --connect means no embedded router: its config would be silently ignored
+    with pytest.raises(BusError, match='--router-config.*--connect'):
+        fly(FlyOptions(connect=('tcp/127.0.0.1:7447',), router_config='router.json5'))
