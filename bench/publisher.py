@@ -168,8 +168,8 @@ def add_arguments(p):
                    help='roles that must join and ack before and while publishing '
                         '(default nav,record)')
     p.add_argument('--batch', type=int, metavar='SAMPLES',
-                   help='IMU samples per bus sample (default: one truth interval, 1 with '
-                        '--realtime)')
+                   help=f'IMU samples per bus sample (default: {BATCH_TRUTH_INTERVALS} truth '
+                        'intervals, 1 with --realtime)')
     p.add_argument('--realtime', action='store_true',
                    help='publish at the wall-clock rate (default: as fast as the nav takes it)')
     add_process_arguments(p)

@@ -7,7 +7,8 @@
   gfbench bench PROFILE --seed N --run-id ID    the JSBSim + sensors process (publishes)
   gfbench nav --run-id ID                the GF-INS process
   gfbench record --run-id ID --out F.mcap     the recorder process
-  gfbench mavlink-bridge --run-id ID [--udp HOST:PORT]   a run's MAVLink frames to UDP
+  gfbench mavlink-bridge --run-id ID [--udp HOST:PORT | --serial DEV[:BAUD]] [--nav]
+                                                         a run's MAVLink frames to/from a board
   gfbench score LOG.mcap [--json]        accuracy and consistency of a run against its truth
   gfbench review A.mcap [B.mcap] [-o DIR]       HTML report of a run, or two overlaid
   gfbench regress [PROFILE ...] [--seed N ...]  every profile against the repo's baseline
@@ -38,7 +39,8 @@ _PROCESSES = {   # subcommand: (module with add_arguments(parser) and run(args),
     'bench': ('bench.publisher', 'simulate a profile and publish its sensor streams'),
     'nav': ('gfbench.navproc', 'run the GF-INS on a run from the bus, publish its solution'),
     'record': ('gfbench.recorder', 'record a run from the bus into an MCAP file'),
-    'mavlink-bridge': ('gfbench.mavbridge', "relay a run's MAVLink frames to a UDP endpoint"),
+    'mavlink-bridge': ('gfbench.mavbridge', "relay a run's MAVLink frames to/from UDP or a "
+                                            "serial line; --nav: a board as the nav"),
     'score': ('gfbench.score', 'score a run log: errors against truth, consistency'),
     'review': ('gfbench.review', 'HTML report with figures of a run log, or two overlaid'),
     'regress': ('gfbench.regress', 'every profile and seed against the regression baseline'),

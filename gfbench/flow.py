@@ -163,6 +163,11 @@ class Acker:
         self._pub = declare_publisher(session, keys.ack(role))
         self.every, self._last = every, 0
 
+    def follow(self, start_doc):
+        """Ack often enough for the run's window (its start document): a window smaller
+        than ACK_EVERY would otherwise never see an ack and stall the bench."""
+        self.every = max(1, min(self.every, start_doc['window'] // 4))
+
     def progress(self, n, t_s):
         if n - self._last >= self.every:
             self.send(n, t_s)

@@ -218,7 +218,7 @@ class NavNode:
     def run(self):
         """Process one run from its start document to its end; returns the nav end document."""
         feed = NavFeed(self._publish, self._acker.progress, self.log)
-        names, idle = self._names, 0.0
+        names, idle, following = self._names, 0.0, False
         while not feed.done():
             item = self._inbox.get(QUIET_S)
             if item is None:
@@ -234,6 +234,9 @@ class NavNode:
             name = names.get(key)
             if name:                # the run's other one-level keys (truth) are not ours
                 feed.handle(name, payload)
+                if name == 'control' and feed.start and not following:
+                    self._acker.follow(feed.start.doc)
+                    following = True
         doc = feed.finish()
         self._control.put(control.encode(doc))
         self._acker.send(feed.consumed, feed.t_s, done=True)

@@ -192,7 +192,7 @@ class Recorder:
         """Record until the run is over (or stop is set); returns the bus summary."""
         stop = stop or threading.Event()
         rec = Recording(self.log_file, self._ack, self.log, lambda: self._presence.left)
-        quiet = 0.0
+        quiet, following = 0.0, False
         try:
             while not stop.is_set() and not rec.complete():
                 item = self._inbox.get(POLL_S)
@@ -204,6 +204,9 @@ class Recorder:
                 quiet = 0.0
                 key, payload = item
                 rec.handle(self.keys.topic(key), payload)
+                if rec.start and not following:
+                    self._acker.follow(rec.start)
+                    following = True
             if stop.is_set():
                 rec.problem("the recorder was stopped before the run was over")
             return rec.finish()

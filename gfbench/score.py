@@ -62,7 +62,7 @@ def score(log, settle_s=None):
     within = {f'within_{k}sigma': _within(settled, k) for k in SIGMA_LEVELS}
     nees = {name: _nees(settled, groups) for name, groups in NEES_BLOCKS.items()}
     nis = _nis(log.innovations, settle)
-    divergence = {'filter': _filter_divergence(log.nav_summary),
+    divergence = {'filter': _filter_divergence(log.nav_summary, log.messages.get('nav')),
                   'nees': _nees_divergence(track)}
     meta = log.meta
     doc = {
@@ -175,15 +175,18 @@ def _nis(inn, settle):
             'rejected_settled': int((~inn['accepted'][sel]).sum())}
 
 
-def _filter_divergence(summary):
+def _filter_divergence(summary, nav_bus):
     cfg = load_config()
     rule = (f"the filter's own: mean NIS over {cfg.divergence_window_fixes} fixes above "
             f"{cfg.divergence_nis_factor:g} x 6, or {cfg.divergence_rejections} fixes in a row "
             f"rejected by its chi^2 gate (p = {cfg.gps_gate_probability:g}), or a non-finite "
             "state (nav/defaults.toml)")
     if summary is None:
-        return {'diverged': None, 'at_s': None, 'rule': rule,
-                'reason': 'unknown: the log has no nav end document'}
+        # a board in the nav role (gfbench.mavbridge) ends the run, but no MAVLink message
+        # carries a filter summary
+        why = ("the nav's end document has no filter summary (a board in the nav role)"
+               if nav_bus else "the log has no nav end document")
+        return {'diverged': None, 'at_s': None, 'rule': rule, 'reason': f'unknown: {why}'}
     return {'diverged': bool(summary.get('diverged')), 'at_s': summary.get('diverged_at_s'),
             'reason': summary.get('divergence_reason'), 'rule': rule}
 

@@ -130,6 +130,16 @@ def malformed_samples(n_each):
     return out
 
 
+def test_a_window_below_the_ack_interval_does_not_stall(short_profile, tmp_path):
+    # the consumers ack every 250 samples unless the window asks for more often: with a
+    # 100-sample window the bench would otherwise wait forever for its first credit
+    code, _, stderr = Fly(short_profile, tmp_path / 'w.mcap', '--window', '100').wait(120)
+    assert code == 0, stderr
+    log = read_run(tmp_path / 'w.mcap')
+    # the whole run, nothing lost: 90 s at 100 Hz
+    assert log.imu_count == 9001 and log.messages['lost'] == 0
+
+
 def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_path):
     run_id, n_each = 'garbage-test', 5
     keys = RunKeys(run_id)

@@ -1,0 +1,361 @@
+"""MAVLink 2 links to the world outside the bus (gfbench.mavbridge): a UDP or serial
+endpoint, the frames in what it delivers, and MAVLink 2 signing.
+
+Endpoints move bytes: send(frame) writes one frame (on UDP: one datagram), recv(timeout)
+returns what has arrived (a datagram, or whatever a serial line has buffered) or None.
+
+Framing (Deframer). A serial line is a byte stream: line noise, a board's boot text or a
+reconnect leave garbage in it, and frames arrive in pieces. A frame is recognised by its
+MAVLink 2 header and accepted only if its CRC (with the message's CRC_EXTRA) holds;
+otherwise one byte is skipped and the search resumes at the next 0xFD. (pymavlink's own
+parse_char skips the whole length a false header announces, so a stray 0xFD in garbage
+swallows the genuine frames behind it.) A frame of a message outside the gfbench dialect
+(common.xml and ours; ArduPilot's own messages, say) cannot be checked without its
+CRC_EXTRA, so it is counted as unknown_id and searched through like garbage. Accepted
+frames are decoded by pymavlink, which checks the signature when a key is set. A UDP
+datagram is handled the same way, but it ends where it ends: a partial frame at its end
+is truncated, never completed by the next datagram.
+
+Signing (the MAVLink 2 signing spec): a signed frame has incompat flag 0x01 and carries,
+after its CRC, a link id, a 48-bit timestamp (10 us units since 2015-01-01 UTC, strictly
+increasing per link id, system and component) and the first 6 bytes of
+SHA-256(key + frame up to the timestamp). With a key, a received frame must be signed with
+it (an unsigned one counts as unsigned, a wrong signature as bad_signature, a timestamp
+not above that stream's last, i.e. a replay, as old_timestamp) and a new stream's
+timestamp may be at most a minute behind ours. Outgoing frames are re-signed in place
+(Signer): header, payload and seq are the sender's, only the flag, the CRC that covers it
+and the signature change.
+"""
+import argparse
+import hashlib
+import os
+import re
+import select
+import socket
+import termios
+import time
+import tty
+from collections import Counter
+from functools import cache
+from pathlib import Path
+
+from .integrity import LOG_FIRST
+from .mavdialect import dialect
+
+MAGIC_V2, HEADER_BYTES, CRC_BYTES = 0xFD, 10, 2
+SIGNED, SIGNATURE_BYTES = 0x01, 13
+KEY_BYTES = 32
+SIGNING_EPOCH_S = 1420070400        # 2015-01-01 00:00:00 UTC
+LINK_ID = 0                         # the bridge's link id in the signatures it makes
+DEFAULT_BAUD = 115200
+READ_BYTES = 65536
+REJECT_KINDS = ('garbage', 'bad_crc', 'unknown_id', 'truncated', 'unsigned', 'bad_signature',
+                'old_timestamp')
+
+
+class EndpointError(OSError):
+    """The endpoint cannot be opened (an input error, as a missing file is), or has failed
+    (closed, unwritable)."""
+
+
+# -- command-line values -----------------------------------------------------------------
+def udp_address(text):
+    host, sep, port = text.rpartition(':')
+    if not sep or not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected HOST:PORT, e.g. 127.0.0.1:14550")
+    return host, int(port)
+
+
+def serial_device(text):
+    """DEVICE[:BAUD] -> (device, baud); the baud rate must be one termios knows."""
+    device, baud = text, DEFAULT_BAUD
+    m = re.fullmatch(r'(.+):(\d+)', text)
+    if m:
+        device, baud = m.group(1), int(m.group(2))
+    if not device:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected DEVICE[:BAUD], e.g. "
+                                         f"/dev/ttyUSB0:{DEFAULT_BAUD}")
+    if baud not in baud_rates():
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: baud rate {baud}: expected one of {', '.join(map(str, baud_rates()))}")
+    return device, baud
+
+
+@cache
+def baud_rates():
+    return tuple(sorted(int(name[1:]) for name in dir(termios)
+                        if re.fullmatch(r'B\d+', name) and int(name[1:]) > 0))
+
+
+def signing_key(text):
+    """The 32-byte key of --signing-key: 64 hex digits, or a file holding them."""
+    if re.fullmatch(r'[0-9a-fA-F]{64}', text):
+        return bytes.fromhex(text)
+    try:
+        content = Path(text).read_text().strip()
+    except (OSError, UnicodeDecodeError) as e:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: neither 64 hex digits nor a readable file holding them "
+            f"({getattr(e, 'strerror', None) or e})") from None
+    if not re.fullmatch(r'[0-9a-fA-F]{64}', content):
+        raise argparse.ArgumentTypeError(f"{text}: expected the file to hold a {KEY_BYTES}-byte "
+                                         "key as 64 hex digits (and nothing else)")
+    return bytes.fromhex(content)
+
+
+# -- endpoints ---------------------------------------------------------------------------
+class UdpEndpoint:
+    """Frames to a remote address, one datagram each; datagrams from anywhere are received
+    (a board replies to where the frames came from, or sends to the bound address)."""
+
+    datagrams = True
+
+    def __init__(self, remote, bind=('0.0.0.0', 0)):
+        self.remote = remote
+        try:        # once: sendto() would look a host name up for every datagram
+            self._to = socket.getaddrinfo(*remote, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
+        except socket.gaierror as e:
+            raise EndpointError(f"udp {remote[0]}:{remote[1]}: cannot resolve {remote[0]}: "
+                                f"{e.strerror}") from None
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self._sock.bind(bind)
+        except OSError as e:
+            self._sock.close()
+            raise EndpointError(f"udp: cannot bind {bind[0]}:{bind[1]}: {e.strerror}") from None
+        self.local = self._sock.getsockname()
+
+    def __str__(self):
+        return f"udp {self.remote[0]}:{self.remote[1]} (from {self.local[0]}:{self.local[1]})"
+
+    def send(self, frame):
+        try:
+            self._sock.sendto(frame, self._to)
+        except OSError as e:
+            raise EndpointError(f"{self}: cannot send: {e.strerror}") from None
+
+    def recv(self, timeout):
+        if not select.select([self._sock], [], [], timeout)[0]:
+            return None
+        return self._sock.recv(READ_BYTES)
+
+    def close(self):
+        self._sock.close()
+
+
+class SerialEndpoint:
+    """A serial line (or a pseudo-terminal) in raw 8N1 mode, no flow control. A write the
+    line does not take within write_timeout_s (nothing reads the other end, or it holds
+    the line) is an EndpointError, not a wait without end."""
+
+    datagrams = False
+
+    def __init__(self, device, baud=DEFAULT_BAUD, write_timeout_s=5.0):
+        self.device, self.baud, self.write_timeout_s = device, baud, write_timeout_s
+        try:
+            self._fd = os.open(device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        except OSError as e:
+            raise EndpointError(f"serial {device}: cannot open: {e.strerror}") from None
+        try:
+            self._configure()
+        except (OSError, termios.error) as e:
+            os.close(self._fd)
+            raise EndpointError(f"serial {device}: cannot configure {baud} baud raw mode: "
+                                f"{e}") from None
+
+    def _configure(self):
+        if not os.isatty(self._fd):
+            raise OSError(f"{self.device} is not a terminal device")
+        tty.setraw(self._fd)        # no echo, no line editing, no CR/LF translation, 8 bits
+        attrs = termios.tcgetattr(self._fd)
+        speed = getattr(termios, f'B{self.baud}')
+        attrs[2] = (attrs[2] | termios.CLOCAL | termios.CREAD) \
+            & ~(termios.CSTOPB | getattr(termios, 'CRTSCTS', 0))
+        attrs[4] = attrs[5] = speed
+        termios.tcsetattr(self._fd, termios.TCSANOW, attrs)
+
+    def __str__(self):
+        return f"serial {self.device} at {self.baud} baud"
+
+    def send(self, frame):
+        view = memoryview(frame)
+        while view:
+            if not select.select([], [self._fd], [], self.write_timeout_s)[1]:
+                raise EndpointError(f"{self}: the line took nothing for {self.write_timeout_s:g} s "
+                                    "(nothing reads the other end?)")
+            try:
+                view = view[os.write(self._fd, view):]
+            except BlockingIOError:
+                continue
+            except OSError as e:
+                raise EndpointError(f"{self}: write failed: {e.strerror}") from None
+
+    def recv(self, timeout):
+        if not select.select([self._fd], [], [], timeout)[0]:
+            return None
+        try:
+            data = os.read(self._fd, READ_BYTES)
+        except BlockingIOError:
+            return None
+        except OSError as e:        # EIO: the other end of a pseudo-terminal closed
+            raise EndpointError(f"{self}: read failed: {e.strerror}") from None
+        if not data:
+            raise EndpointError(f"{self}: the line closed")
+        return data
+
+    def close(self):
+        os.close(self._fd)
+
+
+# -- signing -----------------------------------------------------------------------------
+def signing_time(now_s=None):
+    """A MAVLink 2 signing timestamp: 10 us units since 2015-01-01 UTC."""
+    return int(((time.time() if now_s is None else now_s) - SIGNING_EPOCH_S) * 100_000)
+
+
+def _crc(frame_body, crc_extra):
+    """The CRC of a frame whose header and payload are frame_body (magic first)."""
+    return dialect().x25crc(bytes(frame_body[1:]) + bytes([crc_extra])).crc
+
+
+class Signer:
+    """Signs frames with a key, as link LINK_ID. Timestamps follow the wall clock and
+    never repeat (a receiver refuses a timestamp at or below the last one it has seen)."""
+
+    def __init__(self, key, link_id=LINK_ID):
+        self.key, self.link_id = key, link_id
+        self._last = 0
+
+    def sign(self, frame):
+        """The frame signed (a signature it already carries is replaced)."""
+        if frame[0] != MAGIC_V2:
+            raise ValueError("not a MAVLink 2 frame: only MAVLink 2 frames can be signed")
+        end = HEADER_BYTES + frame[1]
+        body = bytearray(frame[:end])
+        body[2] |= SIGNED
+        cls = dialect().mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+        if cls is None:
+            raise ValueError("a message outside the gfbench dialect: its CRC cannot be made")
+        self._last = max(self._last + 1, signing_time())
+        body += _crc(body, cls.crc_extra).to_bytes(CRC_BYTES, 'little')
+        body += bytes([self.link_id]) + self._last.to_bytes(6, 'little')
+        return bytes(body + hashlib.sha256(self.key + body).digest()[:6])
+
+
+@cache
+def _parser_class():
+    """pymavlink's MAVLink, whose signature check records a stream's timestamp before it
+    has checked the signature: one forged frame with a far-future timestamp would get every
+    genuine frame after it refused as old. This one checks the signature first, and says
+    why it refused a frame."""
+    base = dialect().MAVLink
+
+    class Verifying(base):
+        refusal = None
+
+        def check_signature(self, msgbuf, srcSystem, srcComponent):
+            if hashlib.sha256(self.signing.secret_key + bytes(msgbuf[:-6])).digest()[:6] \
+                    != bytes(msgbuf[-6:]):
+                self.refusal = 'bad_signature'
+                return False
+            ok = super().check_signature(msgbuf, srcSystem, srcComponent)
+            self.refusal = None if ok else 'old_timestamp'
+            return ok
+    return Verifying
+
+
+class Deframer:
+    """The frames in what an endpoint delivers (see the module docstring): feed() returns
+    (frame bytes, pymavlink message) of each accepted frame; rejected counts what was not
+    one, by kind (garbage: runs of bytes outside any frame), skipped_bytes the bytes."""
+
+    def __init__(self, key=None, log=lambda text: None):
+        self._mav = _parser_class()(None)
+        if key is not None:
+            self._mav.signing.secret_key = key
+            self._mav.signing.timestamp = signing_time()
+        self._map, self._error = dialect().mavlink_map, dialect().MAVError
+        self._buf = bytearray()
+        self.rejected = Counter()
+        self.skipped_bytes = 0
+        self.log = log
+
+    def feed(self, data, final):
+        """The frames completed by data; final: nothing follows it (the end of a datagram,
+        or a line that has gone quiet), so an incomplete frame at the end is no frame."""
+        buf = self._buf
+        buf += data
+        out, i, n = [], 0, len(buf)
+        while i < n:
+            j = buf.find(MAGIC_V2, i)
+            if j < 0:
+                j = n
+            if j > i:
+                self._reject('garbage', f"{j - i} bytes outside any frame")
+                self.skipped_bytes += j - i
+                i = j
+                continue
+            if n - i >= 3 and buf[i + 2] & ~SIGNED:     # a flag no MAVLink 2 sender sets
+                self._skip('garbage', f"incompat flags 0x{buf[i + 2]:02x} in a header")
+                i += 1
+                continue
+            size = self._size(buf, i)
+            if n - i < size:
+                if not final:
+                    break               # the rest of the frame is on its way
+                self._skip('truncated', f"{n - i} bytes where a frame starts")
+                i += 1
+                continue
+            cls = self._map.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16)
+            end = HEADER_BYTES + buf[i + 1]
+            if cls is None or _crc(buf[i:i + end], cls.crc_extra) != \
+                    int.from_bytes(buf[i + end:i + end + CRC_BYTES], 'little'):
+                self._skip('unknown_id' if cls is None else 'bad_crc',
+                           f"a {size}-byte frame's header, "
+                           + ("of a message outside the dialect" if cls is None else
+                              f"{cls.msgname}, whose CRC does not match"))
+                i += 1
+                continue
+            frame = bytes(buf[i:i + size])
+            i += size
+            msg = self._decode(frame)
+            if msg is not None:
+                out.append((frame, msg))
+        del buf[:i]
+        return out
+
+    @staticmethod
+    def _size(buf, i):
+        """The frame size its header announces (the whole header if that is incomplete)."""
+        if len(buf) - i < HEADER_BYTES:
+            return HEADER_BYTES
+        return HEADER_BYTES + buf[i + 1] + CRC_BYTES + (SIGNATURE_BYTES if buf[i + 2] & SIGNED
+                                                        else 0)
+
+    def _decode(self, frame):
+        self._mav.refusal = None
+        try:
+            return self._mav.decode(bytearray(frame))
+        except self._error as e:
+            if self._mav.refusal:
+                kind = self._mav.refusal
+            elif e.message == 'Invalid signature':     # pymavlink's word for unsigned
+                kind = 'unsigned'
+            else:
+                kind = 'garbage'
+            self._reject(kind, f"{e.message} (message id "
+                               f"{frame[7] | frame[8] << 8 | frame[9] << 16})")
+            return None
+
+    def _skip(self, kind, detail):
+        """A false start: one byte is skipped, the search goes on from the next."""
+        self._reject(kind, detail)
+        self.skipped_bytes += 1
+
+    def _reject(self, kind, detail):
+        self.rejected[kind] += 1
+        total = sum(self.rejected.values())
+        if total <= LOG_FIRST:
+            self.log(f"rejected from the endpoint: {kind}: {detail}")
+            if total == LOG_FIRST:
+                self.log("further rejections are counted, not logged")
