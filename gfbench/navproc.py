@@ -21,6 +21,7 @@ from collections import deque
 import numpy as np
 
 from bench.sensors import imu_array
+from nav.filter import INNOVATION_DTYPE, nav_dtype
 from nav.runner import NavRunner, warm_up
 
 from . import control
@@ -87,6 +88,7 @@ class NavFeed:
         profile = start.profile
         cfg = nav_config(profile, d['grade'], d['filter'])
         self.runner = NavRunner(cfg, imu_array(profile.imu), profile.imu.rate_hz, start.nav_start)
+        self.state_dtype = nav_dtype(self.runner.array.size)
         self.gps_context = start.gps_context
         if d.get('realtime'):
             # first use costs ~0.2 s (numba's cache, numpy): pay it in the start document's
@@ -165,12 +167,14 @@ class NavFeed:
         if n['nav/state'] < len(f.states):
             seq = n['nav/state']
             for name, records in zip(('nav/state', 'nav/sigma'),
-                                     nav_records(seq, np.array(f.states[seq:]))):
+                                     nav_records(seq, np.array(f.states[seq:],
+                                                               dtype=self.state_dtype))):
                 self.publish(name, records)
                 n[name] += len(records)
         if n['nav/innovation'] < len(f.innovations):
             seq = n['nav/innovation']
-            records = innovation_records(seq, np.array(f.innovations[seq:]))
+            records = innovation_records(seq, np.array(f.innovations[seq:],
+                                                       dtype=INNOVATION_DTYPE))
             self.publish('nav/innovation', records)
             n['nav/innovation'] += len(records)
 

@@ -209,12 +209,12 @@ class GfIns:
 
     def _remember(self):
         ins = self.ins
-        self._history.append((ins.t, np.r_[ins.x[POS], ins.x[VEL]],
+        self._history.append((ins.t, np.concatenate([ins.x[POS], ins.x[VEL]]),
                               self._corrections.copy()))
 
     def _feedback(self, x):
         """Closed loop (Fig. 2): remove the estimated errors from the INS; x resets to 0."""
-        self._corrections += np.r_[x[DR], x[DV]]
+        self._corrections += np.concatenate([x[DR], x[DV]])
         self.ins.correct(x[DR], x[DV], x[EPS], x[DW], x[DB])
 
     def _check_motion(self, block):

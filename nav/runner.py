@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .filter import INNOVATION_DTYPE, GfIns, ground_start
+from .filter import INNOVATION_DTYPE, GfIns, ground_start, nav_dtype
 from .mechanisation import NavState
 
 
@@ -69,7 +69,8 @@ class NavRunner:
         f = self.filter
         if f is None:
             return None, None, {"started": False}
-        return (np.array(f.states), np.array(f.innovations, dtype=INNOVATION_DTYPE),
+        return (np.array(f.states, dtype=nav_dtype(self.array.size)),
+                np.array(f.innovations, dtype=INNOVATION_DTYPE),
                 {"started": True, **f.summary()})
 
 
