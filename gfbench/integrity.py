@@ -8,7 +8,8 @@ publishers' counts (their end documents) settle the losses.
 """
 from collections import Counter
 
-from .wire import MALFORMED_KINDS
+from . import control
+from .wire import MALFORMED_KINDS, MalformedFrame
 
 LOG_FIRST = 20              # malformed samples logged one by one; after that only counted
 
@@ -59,6 +60,14 @@ class BusHealth:
             self.log(f"skipped a malformed sample on {stream}: {err}")
             if n == LOG_FIRST:
                 self.log("further malformed samples are counted, not logged")
+
+    def document(self, payload):
+        """The control document in payload, or None (counted as garbage on control)."""
+        try:
+            return control.decode(payload)
+        except control.ControlError as e:
+            self.bad('control', MalformedFrame('garbage', str(e)))
+            return None
 
     def observe(self, stream, seq, bits=32):
         """(absolute index, late) of a sequence number received on stream."""

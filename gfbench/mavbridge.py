@@ -260,10 +260,8 @@ class NavBridge:
                 self._cond.wait(POLL_S)
 
     def _document(self, payload):
-        try:
-            doc = control.decode(payload)
-        except control.ControlError as e:
-            self.health.bad('control', MalformedFrame('garbage', str(e)))
+        doc = self.health.document(payload)
+        if doc is None:
             return
         if doc['type'] == 'end' and doc['role'] == 'bench':
             with self._cond:

@@ -24,7 +24,8 @@ from fastcrc import crc16
 
 MAGIC_V2 = 0xFD
 HEADER_BYTES = 10
-MIN_FRAME = HEADER_BYTES + 2        # header + CRC, an empty payload (never sent)
+CRC_BYTES = 2
+MIN_FRAME = HEADER_BYTES + CRC_BYTES    # header + CRC, an empty payload (never sent)
 SIGNED = 0x01
 SIGNATURE_BYTES = 13
 _HEADER = struct.Struct('<BBBBBBBHB')
@@ -99,10 +100,16 @@ def wire_dtype(cls):
     return dtype
 
 
+def frame_crc(body, crc_extra):
+    """The CRC of a frame whose header and payload are body (magic first), with its
+    message's CRC_EXTRA."""
+    return _mcrf4xx(bytes(body[1:]) + bytes([crc_extra]))
+
+
 def _check_crc(frame, cls):
     """The end of the frame's payload; MalformedFrame unless its CRC is that of cls's message."""
     end = HEADER_BYTES + frame[1]
-    crc = _mcrf4xx(frame[1:end] + bytes([cls.crc_extra]))
+    crc = frame_crc(frame[:end], cls.crc_extra)
     sent = frame[end] | frame[end + 1] << 8
     if crc != sent:
         raise MalformedFrame('bad_crc', f"{cls.msgname}: CRC 0x{crc:04x} computed, "

@@ -40,10 +40,10 @@ from functools import cache
 from pathlib import Path
 
 from .integrity import LOG_FIRST
+from .mavcodec import (CRC_BYTES, HEADER_BYTES, MAGIC_V2, SIGNATURE_BYTES, SIGNED, frame_crc,
+                       message_id_of)
 from .mavdialect import dialect
 
-MAGIC_V2, HEADER_BYTES, CRC_BYTES = 0xFD, 10, 2
-SIGNED, SIGNATURE_BYTES = 0x01, 13
 KEY_BYTES = 32
 SIGNING_EPOCH_S = 1420070400        # 2015-01-01 00:00:00 UTC
 LINK_ID = 0                         # the bridge's link id in the signatures it makes
@@ -213,11 +213,6 @@ def signing_time(now_s=None):
     return int(((time.time() if now_s is None else now_s) - SIGNING_EPOCH_S) * 100_000)
 
 
-def _crc(frame_body, crc_extra):
-    """The CRC of a frame whose header and payload are frame_body (magic first)."""
-    return dialect().x25crc(bytes(frame_body[1:]) + bytes([crc_extra])).crc
-
-
 class Signer:
     """Signs frames with a key, as link LINK_ID. Timestamps follow the wall clock and
     never repeat (a receiver refuses a timestamp at or below the last one it has seen)."""
@@ -233,11 +228,11 @@ class Signer:
         end = HEADER_BYTES + frame[1]
         body = bytearray(frame[:end])
         body[2] |= SIGNED
-        cls = dialect().mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16)
+        cls = dialect().mavlink_map.get(message_id_of(frame))
         if cls is None:
             raise ValueError("a message outside the gfbench dialect: its CRC cannot be made")
         self._last = max(self._last + 1, signing_time())
-        body += _crc(body, cls.crc_extra).to_bytes(CRC_BYTES, 'little')
+        body += frame_crc(body, cls.crc_extra).to_bytes(CRC_BYTES, 'little')
         body += bytes([self.link_id]) + self._last.to_bytes(6, 'little')
         return bytes(body + hashlib.sha256(self.key + body).digest()[:6])
 
@@ -306,9 +301,9 @@ class Deframer:
                 self._skip('truncated', f"{n - i} bytes where a frame starts")
                 i += 1
                 continue
-            cls = self._map.get(buf[i + 7] | buf[i + 8] << 8 | buf[i + 9] << 16)
+            cls = self._map.get(message_id_of(buf[i:i + HEADER_BYTES]))
             end = HEADER_BYTES + buf[i + 1]
-            if cls is None or _crc(buf[i:i + end], cls.crc_extra) != \
+            if cls is None or frame_crc(buf[i:i + end], cls.crc_extra) != \
                     int.from_bytes(buf[i + end:i + end + CRC_BYTES], 'little'):
                 self._skip('unknown_id' if cls is None else 'bad_crc',
                            f"a {size}-byte frame's header, "
@@ -343,8 +338,7 @@ class Deframer:
                 kind = 'unsigned'
             else:
                 kind = 'garbage'
-            self._reject(kind, f"{e.message} (message id "
-                               f"{frame[7] | frame[8] << 8 | frame[9] << 16})")
+            self._reject(kind, f"{e.message} (message id {message_id_of(frame)})")
             return None
 
     def _skip(self, kind, detail):

@@ -31,7 +31,7 @@ from .integrity import BusHealth
 from .pipeline import nav_config
 from .proc import add_process_arguments, run_process, stderr_log, module_main
 from .realtime import Deadlines, summary_line
-from .wire import Encoder, MalformedFrame, decode, gps_from, innovation_records, nav_records
+from .wire import Encoder, decode, gps_from, innovation_records, nav_records
 
 ROLE = 'nav'
 NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
@@ -72,10 +72,8 @@ class NavFeed:
             self._data(name, payload)
 
     def _document(self, payload):
-        try:
-            doc = control.decode(payload)
-        except control.ControlError as e:
-            self.health.bad('control', MalformedFrame('garbage', str(e)))
+        doc = self.health.document(payload)
+        if doc is None:
             return
         if doc['type'] == 'start' and self.start is None:
             self._begin(control.RunStart.from_document(doc))
