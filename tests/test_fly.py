@@ -19,6 +19,7 @@ from gfbench.bus import RunKeys
 from gfbench.flow import parse_ack
 from gfbench.mcaplog import read_run
 from gfbench.wire import Encoder, imu_records
+from test_truth import air_start
 from test_wire import frame_with_id
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -138,6 +139,21 @@ def test_a_window_below_the_ack_interval_does_not_stall(short_profile, tmp_path)
     log = read_run(tmp_path / 'w.mcap')
     # the whole run, nothing lost: 90 s at 100 Hz
     assert log.imu_count == 9001 and log.messages['lost'] == 0
+
+
+def test_a_flight_that_fails_mid_run_names_the_bench_and_keeps_the_log(tmp_path):
+    # the flight streams: a stall is found while the run is already on the bus (the c310,
+    # power off and told to climb, stalls after some seconds; tests/test_truth.py)
+    profile = air_start(tmp_path, 'stall', [(0, 'throttle', 0), (0, 'heading_deg', 0),
+                                            (0, 'altitude_m', 2500)], aircraft='c310',
+                        alt=1500.0, kt=120, duration=120)
+    code, _, stderr = Fly(profile, tmp_path / 's.mcap').wait(120)
+    # the run fails naming the bench and JSBSim's reason, not a consumer that lost it
+    assert code == 1 and re.search(r'bench process \(pid \d+\) exited with status 1: .*stall',
+                                   stderr), stderr
+    # what was published before the stall is in the kept log
+    log = read_run(tmp_path / 's.mcap')
+    assert log.imu_count > 0 and any('bench failed' in p and 'stall' in p for p in log.problems)
 
 
 def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_path):
