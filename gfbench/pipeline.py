@@ -115,13 +115,13 @@ class SensorStream:
         self.profile, self.seed = profile, seed
         self.grade = grade or profile.imu.grade
         self.cfg = cfg or nav_config(profile, self.grade)
-        self.rng_imu, rng_gps, self.rng_init = (np.random.default_rng(s) for s in
-                                                np.random.SeedSequence(seed).spawn(3))
+        rng_imu, rng_gps, self.rng_init = (np.random.default_rng(s) for s in
+                                           np.random.SeedSequence(seed).spawn(3))
         self.array = imu_array(profile.imu)
         self.n_samples = n_samples(profile)
         self.receiver = GpsReceiver()
         self.imu_model = ImuModel(self.array, sensor_grade(self.grade), profile.imu.rate_hz,
-                                  self.n_samples, self.rng_imu)
+                                  self.n_samples, rng_imu)
         self.gps_model = GpsModel(profile.gps, self.receiver, rng_gps, profile.imu.rate_hz,
                                   self.n_samples)
         self.n_fixes = self.gps_model.count
