@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 
 from bench.profile import DEFAULT_PROFILE, load_profile
 from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,  # noqa: F401
@@ -151,9 +152,15 @@ def test_a_flight_that_fails_mid_run_names_the_bench_and_keeps_the_log(tmp_path)
     # the run fails naming the bench and JSBSim's reason, not a consumer that lost it
     assert code == 1 and re.search(r'bench process \(pid \d+\) exited with status 1: .*stall',
                                    stderr), stderr
-    # what was published before the stall is in the kept log
-    log = read_run(tmp_path / 's.mcap')
-    assert log.imu_count > 0 and any('bench failed' in p and 'stall' in p for p in log.problems)
+    # what was published before the stall is in the kept log, with the bench's error
+    # document; read raw, not as a RunLog: the nav may have had no state out yet
+    with open(tmp_path / 's.mcap', 'rb') as f:
+        messages = [(channel.topic, message.data)
+                    for _, channel, message in make_reader(f).iter_messages()]
+    assert sum(topic == 'imu' for topic, _ in messages) > 0
+    docs = [json.loads(data) for topic, data in messages if topic == 'control']
+    assert any(d['type'] == 'error' and d['role'] == 'bench' and 'stall' in d['message']
+               for d in docs), docs
 
 
 def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_path):
