@@ -5,6 +5,8 @@ measure() returns the figures; fly_wall_time(profile) gives them as rows in the 
 gfbench.benchmarks' BENCHMARKS use.
 """
 import io
+import os
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -22,6 +24,7 @@ def measure(profile, seed=1):
     of the profile (a bench.profile.Profile) next to bare stepping of it."""
     bare = bare_stepping_s(profile)
     with tempfile.TemporaryDirectory(prefix='gfbench-flybench-') as tmp:
+        cpu0 = _cpu_s()
         t0 = time.perf_counter()
         result = fly(FlyOptions(profile.path, seed, out=Path(tmp) / 'run.mcap', progress=False),
                      err=io.StringIO())
@@ -29,18 +32,30 @@ def measure(profile, seed=1):
             raise RuntimeError(f"fly {profile.name} seed {seed} failed: {result.failure}")
         score.score(result.runlog)
         total = time.perf_counter() - t0
+        cpu = [b - a for a, b in zip(cpu0, _cpu_s())]
     n = result.runlog.messages['published']
-    # the whole command's work: the run, reading its MCAP back and scoring it
+    # the whole command's work: the run, reading its MCAP back and scoring it; and the CPU
+    # it took (a run is CPU-bound when that nears wall time x cores)
     return {'profile': profile.name, 'seed': seed, 'fly_s': total, 'run_s': result.wall_s,
             'bare_jsbsim_s': bare, 'ratio': total / bare, 'target_ratio': TARGET_RATIO,
             'messages': n, 'messages_per_s': n / result.wall_s,
-            'imu_samples': result.runlog.imu_count}
+            'imu_samples': result.runlog.imu_count, 'cpu_children_s': cpu[0],
+            'cpu_fly_s': cpu[1], 'cores': os.cpu_count()}
+
+
+def _cpu_s():
+    """(CPU seconds of the waited-for child processes, of this one: its router included)."""
+    kids, me = (resource.getrusage(who) for who in (resource.RUSAGE_CHILDREN,
+                                                     resource.RUSAGE_SELF))
+    return kids.ru_utime + kids.ru_stime, me.ru_utime + me.ru_stime
 
 
 def fly_wall_time(profile):
     m = measure(profile)
     return [("gfbench fly (bus, 4 processes)",
              f"{m['fly_s']:.1f} s (run {m['run_s']:.1f} s + log read and score), "
-             f"{m['messages_per_s']:,.0f} msg/s",
+             f"{m['messages_per_s']:,.0f} msg/s, CPU {m['cpu_children_s']:.1f} s in the "
+             f"children + {m['cpu_fly_s']:.1f} s in fly (router, read-back) on "
+             f"{m['cores']} cores",
              f"bare JSBSim {m['bare_jsbsim_s']:.1f} s", f"ratio {m['ratio']:.1f}, target <= "
              f"{TARGET_RATIO:g}")]
