@@ -59,11 +59,10 @@ from .bus import Inbox, declare_publisher
 from .clierrors import UsageError, guarded
 from .flow import Acker, Presence
 from .integrity import BusHealth
-from .mavdialect import dialect
 from .mavlink_endpoint import (REJECT_KINDS, Deframer, SerialEndpoint, Signer, UdpEndpoint,
                                serial_device, signing_key, udp_address)
 from .proc import add_process_arguments, run_process, stderr_log, module_main
-from .wire import STREAMS, MalformedFrame, message_id, split_frames
+from .wire import STREAMS, MalformedFrame, decode, split_frames
 
 ROLE = 'bridge'
 NAV_ROLE = 'nav'                    # the role whose token and acks the bench waits for
@@ -163,26 +162,6 @@ class Bridge:
         self._pump.close()
 
 
-class _BusFrames:
-    """Frames of the bus's imu and gps streams, checked (CRC, message) and decoded."""
-
-    def __init__(self):
-        d = dialect()
-        self._mav, self._error, self._unknown = d.MAVLink(None), d.MAVError, d.MAVLink_unknown
-        self._ids = {name: message_id(STREAMS[name]) for name in NAV_INPUTS}
-
-    def decode(self, topic, frame):
-        try:
-            msg = self._mav.decode(bytearray(frame))
-        except self._error as e:
-            raise MalformedFrame('bad_crc' if 'CRC' in e.message else 'garbage',
-                                 e.message) from None
-        if msg.get_msgId() != self._ids[topic]:
-            raise MalformedFrame('unknown_id' if isinstance(msg, self._unknown) else 'unexpected',
-                                 f"{msg.get_type()} where {STREAMS[topic]} was expected")
-        return msg
-
-
 class NavBridge:
     """The nav role for a board on an endpoint (see the module docstring): run() bridges one
     run and returns the nav end document it published."""
@@ -197,7 +176,6 @@ class NavBridge:
         self.board_window, self.timeout_s, self.signed = board_window, timeout_s, key is not None
         self._signer = _signer(key)
         self.deframer = Deframer(key, log)
-        self._bus_frames = _BusFrames()
         self.health = BusHealth(log)        # the bench's imu and gps, as they came off the bus
         self.board = BusHealth(log)         # the board's streams, from their seq numbers
         self.forwarded = dict.fromkeys(NAV_INPUTS, 0)
@@ -232,16 +210,18 @@ class NavBridge:
                 self.health.bad(topic, error)
 
     def _forward(self, topic, frame):
-        try:
-            msg = self._bus_frames.decode(topic, frame)
-        except MalformedFrame as e:
-            self.health.bad(topic, e)
+        # checked as the nav and the recorder check theirs (wire), one frame at a time: the
+        # frame itself goes on
+        records, header_seqs, errors = decode(frame, topic)
+        if errors:
+            self.health.bad(topic, errors[0])
             return
         if topic == 'gps':
-            self.health.observe('gps', msg.get_seq(), bits=8)
+            self.health.observe('gps', header_seqs[0], bits=8)
         else:
-            if self.health.observe('imu', msg.seq)[1]:
-                self.log(f"IMU sample {msg.seq} arrived after later ones: dropped, as a nav does")
+            seq = int(records['seq'][0])
+            if self.health.observe('imu', seq)[1]:
+                self.log(f"IMU sample {seq} arrived after later ones: dropped, as a nav does")
                 return
             self._wait_for_room()
         self.endpoint.send(self._signer.sign(frame) if self._signer else frame)
@@ -250,7 +230,7 @@ class NavBridge:
             with self._cond:
                 if not self._pending:       # the board has work from now on
                     self._progress_at = time.monotonic()
-                self._pending.append(msg.t_s)
+                self._pending.append(float(records['t_s'][0]))
 
     def _wait_for_room(self):
         with self._cond:
