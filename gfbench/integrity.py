@@ -14,6 +14,15 @@ from .wire import MALFORMED_KINDS, MalformedFrame
 LOG_FIRST = 20              # malformed samples logged one by one; after that only counted
 
 
+def log_first(log, n, text, what):
+    """Log text for the first LOG_FIRST of a kind of event (n: how many so far), then say
+    once that further ones are only counted: a flood of garbage must not flood the log."""
+    if n <= LOG_FIRST:
+        log(text)
+        if n == LOG_FIRST:
+            log(f"further {what} are counted, not logged")
+
+
 class SeqTracker:
     """Sequence numbers of one stream, 32-bit or 8-bit (a MAVLink header seq) unwrapped."""
 
@@ -55,11 +64,8 @@ class BusHealth:
         """Count (and, for the first few, log) a malformed sample on stream."""
         self.malformed[err.kind] += 1
         self.malformed_by_stream[stream] += 1
-        n = sum(self.malformed.values())
-        if n <= LOG_FIRST:
-            self.log(f"skipped a malformed sample on {stream}: {err}")
-            if n == LOG_FIRST:
-                self.log("further malformed samples are counted, not logged")
+        log_first(self.log, sum(self.malformed.values()),
+                  f"skipped a malformed sample on {stream}: {err}", "malformed samples")
 
     def document(self, payload):
         """The control document in payload, or None (counted as garbage on control)."""

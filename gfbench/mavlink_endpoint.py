@@ -39,8 +39,8 @@ from collections import Counter
 from functools import cache
 from pathlib import Path
 
-from .integrity import LOG_FIRST
-from .mavcodec import (CRC_BYTES, HEADER_BYTES, MAGIC_V2, SIGNATURE_BYTES, SIGNED, frame_crc,
+from .integrity import log_first
+from .mavcodec import (CRC_BYTES, HEADER_BYTES, MAGIC_V2, SIGNED, frame_crc, frame_size,
                        message_id_of)
 from .mavdialect import dialect
 
@@ -294,7 +294,8 @@ class Deframer:
                 self._skip('garbage', f"incompat flags 0x{buf[i + 2]:02x} in a header")
                 i += 1
                 continue
-            size = self._size(buf, i)
+            # a header not yet whole: wait for at least that much
+            size = frame_size(buf, i) if n - i >= HEADER_BYTES else HEADER_BYTES
             if n - i < size:
                 if not final:
                     break               # the rest of the frame is on its way
@@ -319,14 +320,6 @@ class Deframer:
         del buf[:i]
         return out
 
-    @staticmethod
-    def _size(buf, i):
-        """The frame size its header announces (the whole header if that is incomplete)."""
-        if len(buf) - i < HEADER_BYTES:
-            return HEADER_BYTES
-        return HEADER_BYTES + buf[i + 1] + CRC_BYTES + (SIGNATURE_BYTES if buf[i + 2] & SIGNED
-                                                        else 0)
-
     def _decode(self, frame):
         self._mav.refusal = None
         try:
@@ -348,8 +341,5 @@ class Deframer:
 
     def _reject(self, kind, detail):
         self.rejected[kind] += 1
-        total = sum(self.rejected.values())
-        if total <= LOG_FIRST:
-            self.log(f"rejected from the endpoint: {kind}: {detail}")
-            if total == LOG_FIRST:
-                self.log("further rejections are counted, not logged")
+        log_first(self.log, sum(self.rejected.values()),
+                  f"rejected from the endpoint: {kind}: {detail}", "rejections")
