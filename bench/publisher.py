@@ -15,6 +15,7 @@ them, and for every consumer to have all of the run before it leaves.
 """
 import argparse
 import sys
+from itertools import chain
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,7 +104,7 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
             doc['realtime'] = pacer.document()
         control_pub.put(control.encode(doc))
         t_end = None
-        for name, records, due_s in bus_batches(_chain(first, chunks), every, batch,
+        for name, records, due_s in bus_batches(chain([first], chunks), every, batch,
                                                 paced=pacer is not None):
             if name == 'imu':
                 credits.wait(int(records['seq'][-1]))
@@ -144,11 +145,6 @@ def bus_batches(chunks, every, batch, paced=False):
                 yield 'truth', truth_records(n_truth, truth), float(truth['t_s'][0])
                 yield 'truth/hil', hil_records(truth), float(truth['t_s'][0])
                 n_truth += len(truth)
-
-
-def _chain(first, rest):
-    yield first
-    yield from rest
 
 
 def add_arguments(p):

@@ -123,9 +123,9 @@ class GpsModel:
                              f"{imu_rate_hz} Hz")
         self.spec, self.receiver, self.rate = gps_spec, receiver, imu_rate_hz
         self.step = int(round(step))
-        self.noise = rng.normal(0.0, 1.0, (len(range(0, n_samples, self.step)), 6))
-        t = np.arange(0, n_samples, self.step) / imu_rate_hz
-        self.count = int(self._kept(t).sum())       # fixes the whole run will have
+        k = np.arange(0, n_samples, self.step)      # the samples fixes are made at
+        self.noise = rng.normal(0.0, 1.0, (len(k), 6))
+        self.count = int(self._kept(k / imu_rate_hz).sum())     # fixes the whole run will have
 
     def _kept(self, t_s):
         keep = np.ones(len(t_s), bool)

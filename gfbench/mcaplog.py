@@ -22,6 +22,7 @@ import struct
 import time
 from collections import Counter
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 import orjson
@@ -202,14 +203,9 @@ class LogWriter:
         self._file.close()
 
 
-_SCHEMAS = {}
-
-
+@cache
 def _schema_of(cls):
-    schema = _SCHEMAS.get(cls)
-    if schema is None:
-        schema = _SCHEMAS[cls] = mavlink_schema(cls)
-    return schema
+    return mavlink_schema(cls)
 
 
 def sigma_enu_m(lat_rad, h_m, sigma_lat_rad, sigma_lon_rad, sigma_h_m):

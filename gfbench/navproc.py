@@ -85,13 +85,14 @@ class NavFeed:
         self.start, d = start, start.doc
         profile = start.profile
         cfg = nav_config(profile, d['grade'], d['filter'])
-        self.runner = NavRunner(cfg, imu_array(profile.imu), profile.imu.rate_hz, start.nav_start)
-        self.state_dtype = nav_dtype(self.runner.array.size)
+        array = imu_array(profile.imu)
+        self.runner = NavRunner(cfg, array, profile.imu.rate_hz, start.nav_start)
+        self.state_dtype = nav_dtype(array.size)
         self.gps_context = start.gps_context
         if d.get('realtime'):
             # first use costs ~0.2 s (numba's cache, numpy): pay it in the start document's
             # lead time, not on the first samples' deadlines
-            warm_up(cfg, imu_array(profile.imu), profile.imu.rate_hz)
+            warm_up(cfg, array, profile.imu.rate_hz)
             self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
         self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {d['grade']} "
                  f"sensors, {cfg.mode} filter, {d['imu_samples']} IMU samples")
@@ -220,7 +221,7 @@ class NavNode:
     def run(self):
         """Process one run from its start document to its end; returns the nav end document."""
         feed = NavFeed(self._publish, self._acker.progress, self.log)
-        names, idle, following = self._names, 0.0, False
+        names, idle = self._names, 0.0
         while not feed.done():
             item = self._inbox.get(QUIET_S)
             if item is None:
@@ -236,9 +237,8 @@ class NavNode:
             name = names.get(key)
             if name:                # the run's other one-level keys (truth) are not ours
                 feed.handle(name, payload)
-                if name == 'control' and feed.start and not following:
+                if name == 'control' and feed.start:      # (follow() is idempotent)
                     self._acker.follow(feed.start.doc)
-                    following = True
         doc = feed.finish()
         self._control.put(control.encode(doc))
         self._acker.send(feed.consumed, feed.t_s, done=True)

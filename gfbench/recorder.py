@@ -192,7 +192,7 @@ class Recorder:
         """Record until the run is over (or stop is set); returns the bus summary."""
         stop = stop or threading.Event()
         rec = Recording(self.log_file, self._ack, self.log, lambda: self._presence.left)
-        quiet, following = 0.0, False
+        quiet = 0.0
         try:
             while not stop.is_set() and not rec.complete():
                 item = self._inbox.get(POLL_S)
@@ -203,10 +203,10 @@ class Recorder:
                     continue
                 quiet = 0.0
                 key, payload = item
-                rec.handle(self.keys.topic(key), payload)
-                if rec.start and not following:
+                topic = self.keys.topic(key)
+                rec.handle(topic, payload)
+                if topic == 'control' and rec.start:    # (follow() is idempotent)
                     self._acker.follow(rec.start)
-                    following = True
             if stop.is_set():
                 rec.problem("the recorder was stopped before the run was over")
             return rec.finish()

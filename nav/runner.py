@@ -8,7 +8,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .filter import INNOVATION_DTYPE, GfIns, ground_start, nav_dtype
+from .earth import gravity_down
+from .filter import INNOVATION_DTYPE, GfIns, ground_start, initial_covariance, nav_dtype
 from .mechanisation import NavState
 
 
@@ -78,9 +79,6 @@ def warm_up(cfg, array, imu_rate_hz, epochs=3):
     """Run a throwaway filter over a few epochs of a parked, level IMU and one GPS update,
     so that what is loaded or compiled on first use (numba's cached kernels, numpy's
     dispatch) is ready before a real-time run's first sample is due."""
-    from .earth import gravity_down
-    from .mechanisation import NavState
-    from .filter import initial_covariance
     lat, h = 0.7, 100.0
     g = gravity_down(lat, h)
     state = NavState(0.0, lat, 0.0, h, np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
