@@ -16,8 +16,8 @@ FILTER_BASELINES = ("plain per-step numpy 18-state GF-INS ~5,800 steps/s; "
 
 def truth_and_sensors(profile):
     """Truth + sensor generation against bare JSBSim stepping, per simulated minute."""
-    from gfbench.pipeline import simulate, _TRUTH_CACHE
-    _TRUTH_CACHE.clear()
+    from gfbench.pipeline import clear_truth_cache, simulate
+    clear_truth_cache()
     minutes = profile.duration_s / 60
     bare = bare_stepping_s(profile)
     t = time.perf_counter()
@@ -44,8 +44,8 @@ def montecarlo_runs(profile, runs=20):
     """gfbench montecarlo's ensemble (truth flown once, runs over the cores), cold cache."""
     from gfbench.montecarlo import run_ensemble
     from gfbench.parallel import default_workers
-    from gfbench.pipeline import _TRUTH_CACHE
-    _TRUTH_CACHE.clear()
+    from gfbench.pipeline import clear_truth_cache
+    clear_truth_cache()
     t = time.perf_counter()
     run_ensemble(profile, range(1, runs + 1))
     el = time.perf_counter() - t

@@ -75,6 +75,7 @@ def truth_of(profile):
 
 
 def clear_truth_cache():
+    """Forget the flown truths (benchmarks time a cold start)."""
     _TRUTH_CACHE.clear()
 
 
