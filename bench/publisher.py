@@ -131,20 +131,24 @@ def bus_batches(chunks, every, batch, paced=False):
         fixes = chunk.gps if fixes is None else np.concatenate([fixes, chunk.gps])
         t = chunk.truth['t_s']
         before = gps_before(t, fixes['t_avail_s'])
+        # the wire records of the whole piece at once, then cut into bus samples
+        imu = imu_records(chunk.k0, t, chunk.imu, before)
+        k_truth = np.flatnonzero((chunk.k0 + np.arange(len(t))) % every == 0)
+        truth = chunk.truth[k_truth]
+        wire_truth, wire_hil = truth_records(n_truth, truth), hil_records(truth)
+        n_truth += len(truth)
         for i in range(0, len(t), batch):
             j = slice(i, i + batch)
-            k = np.arange(chunk.k0 + i, chunk.k0 + i + len(t[j]))
             due = fixes[n_gps:before[j][-1]]
             for part in ([due[n:n + 1] for n in range(len(due))] if paced else [due]):
                 if len(part):
                     yield 'gps', gps_records(part), float(part['t_avail_s'][0])
             n_gps += len(due)
-            yield 'imu', imu_records(k[0], t[j], chunk.imu[j], before[j]), float(t[j][-1])
-            truth = chunk.truth[j][k % every == 0]
-            if len(truth):
-                yield 'truth', truth_records(n_truth, truth), float(truth['t_s'][0])
-                yield 'truth/hil', hil_records(truth), float(truth['t_s'][0])
-                n_truth += len(truth)
+            yield 'imu', imu[j], float(t[j][-1])
+            m = slice(*np.searchsorted(k_truth, [i, i + batch]))
+            if m.stop > m.start:
+                yield 'truth', wire_truth[m], float(truth['t_s'][m.start])
+                yield 'truth/hil', wire_hil[m], float(truth['t_s'][m.start])
 
 
 def add_arguments(p):

@@ -75,6 +75,7 @@ _INTERVAL = ('mean specific force x', 'mean specific force y', 'mean specific fo
              *(f'sum of omega[j+1] omega[j] {ab} terms' for ab in ('xx', 'yy', 'zz', 'yz', 'zx',
                                                                    'xy')))
 _ROW = _SAMPLED + _INTERVAL
+_OMEGA_IB = slice(9, 12)        # velocities/{p,q,r}i-rad_sec in _SAMPLED
 
 
 class FlightError(RuntimeError):
@@ -103,7 +104,7 @@ def fly_chunks(profile, chunk=CHUNK_SAMPLES):
     n_sub = round(profile.sim_rate_hz / profile.imu.rate_hz)
     prev = None
     for k0, rows in _record(fdm, pilot, start, profile, n_sub, n_samples(profile), chunk):
-        out = _truth(np.array(rows), profile, n_sub, k0, prev)
+        out = _truth(rows, profile, n_sub, k0, prev)
         prev = out[-1]
         yield out
 
@@ -133,8 +134,12 @@ def _start(profile):
 
 
 def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
-    """Steps the whole flight; yields (k0, rows) of `chunk` rows (see _ROW, one per IMU
-    sample, sums not yet divided) starting at sample k0."""
+    """Steps the whole flight; yields (k0, rows) of up to `chunk` samples from sample k0:
+    rows (n, len(_ROW)), each sample's _SAMPLED values then its interval's (_INTERVAL).
+
+    Per step only the values are read (a tuple of seven calls, the cheapest Python can do);
+    the interval sums are formed per piece in numpy, in the same order of operations as a
+    per-step loop would, so the numbers do not depend on the piece size."""
     dt = 1.0 / profile.sim_rate_hz
     run, update = fdm.run, pilot.update
     fx, fy, fz = (reader(fdm, f'forces/fb{a}-total-lbs') for a in 'xyz')
@@ -142,40 +147,51 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
     ax, ay, az = (reader(fdm, f'accelerations/{a}idot-rad_sec2') for a in 'pqr')
     sampled = [reader(fdm, name) for name in _SAMPLED]
     check = _Checks(profile, start)
-    wx, wy, wz = (reader(fdm, f'velocities/{a}i-rad_sec')() for a in 'pqr')
-    rows = []
+    omega = np.array([reader(fdm, f'velocities/{a}i-rad_sec')() for a in 'pqr'])
+    steps, samples = [], []
     for k in range(n_rec):
-        w0x, w0y, w0z = wx, wy, wz
-        sx = sy = sz = mxx = myy = mzz = myz = mzx = mxy = 0.0
         for j in range((k - 1) * n_sub, k * n_sub):
             update(j * dt)
-            m = mass()
-            sx += fx() / m
-            sy += fy() / m
-            sz += fz() / m
-            # omega before (w) and after (v) this step: sum of sym(v w^T) for the lever arm
-            vx, vy, vz = wx + dt * ax(), wy + dt * ay(), wz + dt * az()
-            mxx += vx * wx
-            myy += vy * wy
-            mzz += vz * wz
-            myz += vy * wz + vz * wy
-            mzx += vz * wx + vx * wz
-            mxy += vx * wy + vy * wx
-            wx, wy, wz = vx, vy, vz
+            steps.append((fx(), fy(), fz(), mass(), ax(), ay(), az()))
             if not run():
                 raise FlightError(f"{profile.name}: t = {j * dt:.3f} s: JSBSim stopped")
-        row = (*[read() for read in sampled], sx, sy, sz, wx - w0x, wy - w0y, wz - w0z,
-               mxx, myy, mzz, myz, mzx, mxy)
-        check(k / profile.imu.rate_hz, row)
-        wx, wy, wz = row[9], row[10], row[11]   # JSBSim's own, equal to rounding
-        rows.append(row)
-        if len(rows) == chunk or k == n_rec - 1:
-            yield k + 1 - len(rows), rows
-            rows = []
+        samples.append([read() for read in sampled])
+        if len(samples) == chunk or k == n_rec - 1:
+            k0 = k + 1 - len(samples)
+            s = np.array(samples)
+            rows = np.hstack([s, _interval_sums(np.array(steps).reshape(len(s), n_sub, 7),
+                                                omega, s[:, _OMEGA_IB], dt)])
+            check(np.arange(k0, k + 1) / profile.imu.rate_hz, rows)
+            omega = s[-1, _OMEGA_IB]
+            yield k0, rows
+            steps, samples = [], []
+
+
+
+def _interval_sums(steps, omega_0, omega_ib, dt):
+    """The _INTERVAL columns of n samples from their steps' (n, n_sub, 7) values
+    (fb x, y, z lbs, mass slugs, {p,q,r}idot): sums of f = F / m, the omega increment and
+    the lever-arm sums of sym(omega[j+1] omega[j]^T). omega starts each interval at JSBSim's
+    own value (omega_0, then omega_ib of the sample before) and advances by exactly
+    dt x omega_dot per step, as JSBSim integrates it (rectangular Euler)."""
+    f = steps[..., :3] / steps[..., 3:4]
+    w0 = np.vstack([omega_0, omega_ib[:-1]])
+    w = w0
+    s_f = np.zeros_like(w0)
+    m = np.zeros((len(w0), 6))          # xx, yy, zz, yz, zx, xy
+    for j in range(steps.shape[1]):
+        s_f = s_f + f[:, j]
+        v = w + dt * steps[:, j, 4:7]
+        (wx, wy, wz), (vx, vy, vz) = w.T, v.T
+        m += np.stack([vx * wx, vy * wy, vz * wz, vy * wz + vz * wy, vz * wx + vx * wz,
+                       vx * wy + vy * wx], -1)
+        w = v
+    return np.hstack([s_f, w - w0, m])
 
 
 class _Checks:
-    """Raises FlightError when a sample shows the flight is no longer a valid regression case."""
+    """Raises FlightError when a sample shows the flight is no longer a valid regression case:
+    called with each piece's times and rows, in order, it names the first bad sample."""
 
     def __init__(self, profile, start):
         self.name = profile.name
@@ -184,29 +200,33 @@ class _Checks:
         self.takeoff_agl_m = start.gear_agl_m + AIRBORNE_MARGIN_M
         self.parked_until = profile.nav.alignment_s or -1.0
 
-    def fail(self, t, reason):
-        raise FlightError(f"{self.name}: t = {t:.3f} s: {reason}")
-
-    def __call__(self, t, row):
-        if not math.isfinite(sum(row)):
-            bad = next(name for name, x in zip(_ROW, row) if not math.isfinite(x))
-            self.fail(t, f"NaN in {bad}")
-        wow, alpha, agl_m = row[15], row[16], row[17] * FT
-        if agl_m < 0.0:
-            self.fail(t, f"CG {-agl_m:.2f} m below the terrain")
+    def __call__(self, t, rows):
+        wow, alpha, agl_m = rows[:, 15] != 0.0, rows[:, 16], rows[:, 17] * FT
+        speed = np.sqrt((rows[:, 3:6] ** 2).sum(1)) * FT
         if self.airborne:
-            if wow:
-                self.fail(t, "ground contact while airborne")
-            if alpha > self.stall_alpha:
-                self.fail(t, f"stall: angle of attack {math.degrees(alpha):.1f} deg above "
-                             f"{math.degrees(self.stall_alpha):.1f} deg")
-        elif not wow and agl_m > self.takeoff_agl_m:
-            self.airborne = True
-        if t <= self.parked_until:
-            speed = math.sqrt(row[3] ** 2 + row[4] ** 2 + row[5] ** 2) * FT
-            if speed >= PARKED_MPS:
-                self.fail(t, f"moving at {speed:.3f} m/s during the parked alignment "
-                             f"(limit {PARKED_MPS} m/s)")
+            airborne = np.ones(len(t), bool)
+        else:
+            # airborne from the sample after the first one clear of the ground
+            took_off = ~wow & (agl_m > self.takeoff_agl_m)
+            airborne = np.cumsum(took_off) - took_off > 0
+            self.airborne = bool(took_off.any())
+        stall = np.degrees(self.stall_alpha)
+        checks = (  # in order of precedence for one sample
+            (~np.isfinite(rows).all(1), lambda i: "NaN in " + next(
+                name for name, x in zip(_ROW, rows[i]) if not math.isfinite(x))),
+            (agl_m < 0.0, lambda i: f"CG {-agl_m[i]:.2f} m below the terrain"),
+            (airborne & wow, lambda i: "ground contact while airborne"),
+            (airborne & (alpha > self.stall_alpha),
+             lambda i: f"stall: angle of attack {math.degrees(alpha[i]):.1f} deg above "
+                       f"{stall:.1f} deg"),
+            ((t <= self.parked_until) & (speed >= PARKED_MPS),
+             lambda i: f"moving at {speed[i]:.3f} m/s during the parked alignment "
+                       f"(limit {PARKED_MPS} m/s)"))
+        bad = np.any([mask for mask, _ in checks], 0)
+        if bad.any():
+            i = int(np.argmax(bad))
+            reason = next(why for mask, why in checks if mask[i])(i)
+            raise FlightError(f"{self.name}: t = {t[i]:.3f} s: {reason}")
 
 
 def _truth(a, profile, n_sub, k0=0, prev=None):

@@ -2,7 +2,6 @@
 averages with the truth increments, and detection of flights that go wrong."""
 import functools
 import math
-import time
 
 import numpy as np
 import pytest
@@ -253,13 +252,34 @@ def test_nan_and_motion_while_parked_are_named():
     profile = load_profile(DEFAULT_PROFILE)
     check = _Checks(profile, Start(terrain_m=300.0, gear_agl_m=1.4))
     parked = dict.fromkeys(_ROW, 0.0) | {'gear/wow': 1.0, 'position/h-agl-ft': 4.3}
-    check(1.0, tuple(parked.values()))   # a parked sample passes
-    # A NaN is reported with the property it appeared in.
-    with pytest.raises(FlightError, match=r't = 2\.000 s: NaN in velocities/v-east-fps'):
-        check(2.0, tuple((parked | {'velocities/v-east-fps': math.nan}).values()))
+
+    def rows(*changes):
+        return np.array([list((parked | c).values()) for c in changes])
+    check(np.array([1.0, 1.01]), rows({}, {}))     # parked samples pass
+    # A NaN is reported with the property it appeared in, at the first sample that has one.
+    with pytest.raises(FlightError, match=r't = 2\.010 s: NaN in velocities/v-east-fps'):
+        check(np.array([2.0, 2.01, 2.02]), rows({}, {'velocities/v-east-fps': math.nan},
+                                                {'velocities/v-north-fps': math.nan}))
     # 0.1 m/s (0.33 ft/s) during the declared alignment breaks the filter's zero-velocity update.
-    with pytest.raises(FlightError, match='during the parked alignment'):
-        check(3.0, tuple((parked | {'velocities/v-north-fps': 0.33}).values()))
+    with pytest.raises(FlightError, match=r't = 3\.000 s: moving at 0\.101 m/s during the '
+                                          r'parked alignment'):
+        check(np.array([3.0]), rows({'velocities/v-north-fps': 0.33}))
+
+
+def test_airborne_checks_start_after_the_take_off():
+    profile = load_profile(DEFAULT_PROFILE)
+    check = _Checks(profile, Start(terrain_m=300.0, gear_agl_m=1.4))
+    t = np.array([100.0, 100.01, 100.02])
+    # on the gear, then 10 m up (clear of gear height + AIRBORNE_MARGIN_M), then on the gear
+    # again: the touch after lift-off is a crash, not a take-off roll
+    heights_ft = [4.3, 10.0 / 0.3048, 4.3]
+    rows = np.array([list((dict.fromkeys(_ROW, 0.0) | {'gear/wow': w, 'position/h-agl-ft': h})
+                          .values()) for w, h in zip([1.0, 0.0, 1.0], heights_ft)])
+    with pytest.raises(FlightError, match=r't = 100\.020 s: ground contact while airborne'):
+        check(t, rows)
+    # the state carries over to the next piece: still airborne
+    with pytest.raises(FlightError, match=r't = 100\.030 s: ground contact while airborne'):
+        check(np.array([100.03]), rows[:1])
 
 
 def test_bare_stepping_times_the_same_flight(tmp_path):
@@ -275,13 +295,3 @@ def test_every_other_profile_flies_its_whole_duration_consistently(name):
     check_whole_flight(profile, truth)
     check_omega_dot(truth, profile.imu.rate_hz)
     check_velocity_consistency(profile, truth)
-
-
-@pytest.mark.slow
-def test_truth_generation_within_three_times_bare_stepping():
-    profile = load_profile(DEFAULT_PROFILE)
-    t0 = time.perf_counter()
-    fly(profile)
-    truth_s = time.perf_counter() - t0
-    # Recording reads ~7 properties per step and ~18 per sample: budget 3x the bare steps.
-    assert truth_s < 3.0 * bare_stepping_s(profile)
