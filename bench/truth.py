@@ -112,6 +112,13 @@ def fly_chunks(profile, chunk=CHUNK_SAMPLES):
 def bare_stepping_s(profile):
     """Wall seconds to fly the same profile (load, initialise, timeline) without recording."""
     t0 = time.perf_counter()
+    bare_flight(profile)
+    return time.perf_counter() - t0
+
+
+def bare_flight(profile):
+    """The profile flown by JSBSim alone, exactly as fly() steps it but reading nothing; the
+    FGFDMExec at the end (so a test can see that recording leaves the flight unchanged)."""
     fdm, pilot, _ = _start(profile)
     n_sub = round(profile.sim_rate_hz / profile.imu.rate_hz)
     dt = 1.0 / profile.sim_rate_hz
@@ -119,7 +126,7 @@ def bare_stepping_s(profile):
     for s in range(-n_sub, round(profile.duration_s * profile.sim_rate_hz)):
         update(s * dt)
         run()
-    return time.perf_counter() - t0
+    return fdm
 
 
 def _start(profile):

@@ -9,7 +9,7 @@ import pytest
 from bench.profile import DEFAULT_PROFILE, PROFILE_DIR, load_profile
 from bench.fdm import Start
 from bench.truth import (_ROW, TRUTH_DTYPE, FlightError, _Checks, _quat_from_euler,
-                         bare_stepping_s, fly)
+                         bare_flight, fly)
 from nav.earth import A, E2, OMEGA_E, ecef_from_lla, gravity_down, mat_en, ned_offset
 from nav.rotation import attitude_error, euler_from_quat, mat_from_quat, quat_from_euler
 
@@ -282,9 +282,15 @@ def test_airborne_checks_start_after_the_take_off():
         check(np.array([100.03]), rows[:1])
 
 
-def test_bare_stepping_times_the_same_flight(tmp_path):
+def test_bare_stepping_flies_the_same_flight(tmp_path):
+    # The benchmark's baseline must be the recorded flight minus the recording: reading
+    # properties does not disturb JSBSim, so both end in the same state, bit for bit.
     profile = air_start(tmp_path, 'bare', [(0, 'heading_deg', 0), (10, 'heading_deg', 90)])
-    assert 0.0 < bare_stepping_s(profile) < 60.0
+    last = fly(profile)[-1]
+    fdm = bare_flight(profile)
+    assert fdm['position/lat-geod-rad'] == last['lat_rad']
+    assert fdm['position/long-gc-rad'] == last['lon_rad']
+    assert [fdm[f'velocities/{a}i-rad_sec'] for a in 'pqr'] == list(last['omega_ib_b'])
 
 
 @pytest.mark.slow
