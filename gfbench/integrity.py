@@ -8,6 +8,8 @@ publishers' counts (their end documents) settle the losses.
 """
 from collections import Counter
 
+import numpy as np
+
 from . import control
 from .wire import MALFORMED_KINDS, MalformedFrame
 
@@ -48,6 +50,22 @@ class SeqTracker:
             self.next = index + 1
         return index, late
 
+    def observe_run(self, seqs):
+        """Late flags (bool array) of 32-bit numbers seqs received in this order: observe()
+        of each, at once (the IMU's 100 samples a second)."""
+        if self.modulus != 1 << 32:
+            raise ValueError("observe_run takes 32-bit sequence numbers (their own indices)")
+        seqs = np.asarray(seqs, dtype=np.int64)
+        if not len(seqs):
+            return np.zeros(0, bool)
+        # the next expected number before each: one past the highest seen so far
+        expected = np.maximum.accumulate(np.concatenate([[self.next], seqs[:-1] + 1]))
+        late = seqs < expected
+        self.received += len(seqs)
+        self.reordered += int(late.sum())
+        self.next = max(self.next, int(seqs.max()) + 1)
+        return late
+
     @property
     def missing(self):
         return max(self.next - self.received, 0)
@@ -77,10 +95,17 @@ class BusHealth:
 
     def observe(self, stream, seq, bits=32):
         """(absolute index, late) of a sequence number received on stream."""
+        return self._tracker(stream, bits).observe(seq)
+
+    def observe_run(self, stream, seqs):
+        """Late flags of 32-bit sequence numbers received in this order on stream."""
+        return self._tracker(stream, 32).observe_run(seqs)
+
+    def _tracker(self, stream, bits):
         tracker = self.seq.get(stream)
         if tracker is None:
             tracker = self.seq[stream] = SeqTracker(bits)
-        return tracker.observe(seq)
+        return tracker
 
     def received(self, stream):
         tracker = self.seq.get(stream)

@@ -16,6 +16,7 @@ system id, component id, message id (24 bits, little-endian), payload (trailing 
 trimmed, at least one kept), CRC-16/MCRF4XX of everything after the magic plus CRC_EXTRA,
 and, if signed, a 13-byte signature (not checked on the bus: see gfbench.mavbridge).
 """
+import operator
 import re
 import struct
 
@@ -61,16 +62,20 @@ def split_frames(payload):
     serial link); (frames, error): the frames as bytes, and a MalformedFrame for whatever
     follows the last good frame boundary (None if nothing does). Bytes after a bad header
     cannot be resynchronised reliably inside one sample, so they are all one error."""
+    payload = bytes(payload)
     frames, i, n = [], 0, len(payload)
     while i < n:
-        try:
-            size = frame_size(payload, i)
-        except MalformedFrame as e:
-            return frames, e
+        # frame_size inlined for the good frames (a call per frame is most of a batch's cost)
+        if n - i < 3 or payload[i] != MAGIC_V2 or payload[i + 2] & ~SIGNED:
+            try:
+                frame_size(payload, i)
+            except MalformedFrame as e:
+                return frames, e
+        size = MIN_FRAME + payload[i + 1] + (SIGNATURE_BYTES if payload[i + 2] else 0)
         if i + size > n:
             return frames, MalformedFrame('truncated', f"{n - i} bytes where the header "
                                                    f"announces a {size}-byte frame")
-        frames.append(bytes(payload[i:i + size]))
+        frames.append(payload[i:i + size])
         i += size
     if not frames:
         return frames, MalformedFrame('truncated', "0 bytes, shorter than any MAVLink 2 frame")
@@ -152,28 +157,37 @@ class MessageCodec:
         """(records, header seqs) of whole frames (split_frames) of this message; MalformedFrame
         (kind bad_crc, unknown_id, unexpected) on the first that is not intact or not this
         message."""
-        size, payloads, seqs = self.size, [], []
+        size, extra, payloads = self.size, self._extra, []
+        msg_id = self.msg_id.to_bytes(3, 'little')
         for frame in frames:
-            msg_id = message_id_of(frame)
-            if msg_id != self.msg_id:
-                other = self._known.get(msg_id)
-                if other is None:
-                    raise MalformedFrame('unknown_id', f"message id {msg_id} is not in the "
-                                                       "dialect")
-                _check_crc(frame, other)
-                raise MalformedFrame('unexpected', f"{other.msgname} where {self.name} was "
-                                                   "expected")
-            end = _check_crc(frame, self.cls)
+            # message_id_of and the CRC check inlined: per frame only what must be per frame
+            end = HEADER_BYTES + frame[1]
+            if frame[7:10] != msg_id or _mcrf4xx(extra, _mcrf4xx(frame[1:end])).to_bytes(
+                    2, 'little') != frame[end:end + 2]:
+                self._reject(frame)
+            payloads.append(frame[HEADER_BYTES:end])
+        if set(map(len, payloads)) - {size}:
             # zeros trimmed by the sender come back; bytes beyond the known fields (a newer
             # dialect's extensions) are dropped, as pymavlink does
-            payloads.append(frame[HEADER_BYTES:end].ljust(size, b'\0')[:size])
-            seqs.append(frame[4])
-        return np.frombuffer(b''.join(payloads), self.dtype), seqs
+            payloads = [p.ljust(size, b'\0')[:size] for p in payloads]
+        return np.frombuffer(b''.join(payloads), self.dtype), [frame[4] for frame in frames]
+
+    def _reject(self, frame):
+        """The MalformedFrame of a frame that is not an intact one of this message."""
+        msg_id = message_id_of(frame)
+        if msg_id == self.msg_id:
+            _check_crc(frame, self.cls)
+        other = self._known.get(msg_id)
+        if other is None:
+            raise MalformedFrame('unknown_id', f"message id {msg_id} is not in the dialect")
+        _check_crc(frame, other)
+        raise MalformedFrame('unexpected', f"{other.msgname} where {self.name} was expected")
 
     def json_rows(self, records):
         """Each record as a dict of its fields in the dialect's order (arrays as lists)."""
-        order, names = self._json_order, self.fieldnames
-        return [dict(zip(names, (row[i] for i in order))) for row in records.tolist()]
+        names, order = self.fieldnames, self._json_order
+        values = operator.itemgetter(*order) if len(order) > 1 else lambda row: (row[order[0]],)
+        return [dict(zip(names, values(row))) for row in records.tolist()]
 
     def from_json(self, rows):
         """Wire records of JSON dicts as json_rows made them (null reads back as NaN)."""
@@ -181,5 +195,5 @@ class MessageCodec:
         if not rows:
             return out
         for name in self.fieldnames:
-            out[name] = [row[name] for row in rows]
+            out[name] = list(map(operator.itemgetter(name), rows))
         return out

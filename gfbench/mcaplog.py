@@ -11,37 +11,29 @@ Layout (zstd chunks; every message's log and publish time = its sim time, in ns)
   metadata gfbench.run          the start document: profile text, seed, grade, filter, versions
 
 JSON numbers are written in their shortest round-trip form, so doubles read back
-bit-identical; non-finite values are written as null and read back as NaN. The file is written straight through to the OS
-one record at a time (chunks are written whole), so a recorder killed hard leaves every
-finished chunk readable; read_run reads such a file as far as it goes.
+bit-identical; non-finite values are written as null and read back as NaN. The file
+itself is mcapfile's: a batch of frames is logged at once, every finished chunk is on
+disk (so a recorder killed hard leaves a file readable up to its last chunk), and read_run
+reads such a file, or one cut anywhere, as far as it goes.
 """
 import base64
 import json
 import math
-import struct
-import time
 from collections import Counter
 from dataclasses import dataclass
 from functools import cache
+from itertools import repeat
 
 import numpy as np
 import orjson
-import zstandard
-from mcap.exceptions import McapError
-from mcap.records import Channel, Footer, Message
-from mcap.stream_reader import StreamReader
-from mcap.writer import CompressionType, Writer
 
 from nav.earth import radii
 from nav.filter import nav_dtype
 
 from . import control
+from .mcapfile import MAGIC, McapWriter, UnsupportedCompression, read_messages
 from .wire import codec, gps_from, innovations_from, nav_from, truth_from
 
-MCAP_MAGIC = b'\x89MCAP0\r\n'
-CHUNK_BYTES = 1 << 20
-FLUSH_S = 1.0           # a chunk is closed at least this often: bounded loss on a hard kill
-FIX_TOPICS = ('truth/fix', 'gps/fix', 'nav/fix')
 LOCATION_FIX_SCHEMA = {
     'title': 'foxglove.LocationFix', 'type': 'object',
     'description': 'A navigation satellite fix for any Global Navigation Satellite System',
@@ -84,6 +76,11 @@ SUMMARY_SCHEMA = {
     'title': 'gfbench.BusSummary', 'type': 'object',
     'description': "The recorder's counts per stream and of malformed samples",
 }
+# what read_run decodes: chunked apart from the rest (the IMU's 60 % of the messages,
+# truth/hil, the tracks, the acks), whose chunks it counts from their indexes, unread
+_READ_TOPICS = ('truth', 'gps', 'nav/state', 'nav/sigma', 'nav/innovation', 'control',
+                'bus/malformed', 'bus/summary')
+_READ, _COUNTED = 0, 1          # chunk groups
 _INTEGER_TYPES = ('int8_t', 'uint8_t', 'int16_t', 'uint16_t', 'int32_t', 'uint32_t',
                   'int64_t', 'uint64_t', 'uint8_t_mavlink_version')
 
@@ -94,6 +91,14 @@ class LogError(ValueError):
 
 def ns(t_s):
     return int(round(t_s * 1e9)) if t_s is not None and math.isfinite(t_s) else 0
+
+
+def _ns_each(t_s):
+    """ns() of each of the times t_s, the common case (all finite) without its checks."""
+    try:
+        return [round(t * 1e9) for t in t_s]
+    except (TypeError, ValueError, OverflowError):     # None, NaN, inf
+        return list(map(ns, t_s))
 
 
 def mavlink_schema(cls):
@@ -114,93 +119,85 @@ def mavlink_schema(cls):
             'required': list(cls.fieldnames)}
 
 
-class _PassThrough:
-    """Unbuffered file for mcap.Writer (which would wrap a raw file in a BufferedWriter):
-    each record reaches the OS as it is written."""
-
-    def __init__(self, f):
-        self._f = f
-
-    def write(self, data):
-        return self._f.write(data)
-
-    def tell(self):
-        return self._f.tell()
-
-    def flush(self):
-        pass
+def _json_each(rows):
+    """control.encode of each row, in one orjson call: rows of numbers and lists of numbers
+    (MAVLink fields, LocationFix: no strings that could hold '},{', no object after a
+    comma inside a row), so '},{' occurs exactly between two rows."""
+    if not rows:
+        return []
+    return control.encode(rows)[1:-1].replace(b'},{', b'}\n{').split(b'\n')
 
 
 class LogWriter:
+    """A run log being written: each call logs a batch of one topic's messages
+    (mcapfile.McapWriter), registering its channel and schema on first use."""
+
     def __init__(self, path, library='gfbench'):
         self.path = str(path)
-        self._file = open(self.path, 'wb', buffering=0)
-        self._mcap = Writer(_PassThrough(self._file), chunk_size=CHUNK_BYTES,
-                            compression=CompressionType.ZSTD)
-        self._mcap.start(profile='', library=library)
-        self._schemas, self._channels = {}, {}
-        self._flushed = time.monotonic()
-        self.counts = Counter()
+        self._mcap = McapWriter(self.path, library)
+        self._channels = {}
 
-    def _channel(self, topic, schema):
+    def _write(self, topic, schema, datas, times_ns, seqs=None):
         cid = self._channels.get(topic)
         if cid is None:
-            title = schema['title']
-            sid = self._schemas.get(title)
-            if sid is None:
-                sid = self._schemas[title] = self._mcap.register_schema(
-                    title, 'jsonschema', json.dumps(schema).encode())
-            cid = self._channels[topic] = self._mcap.register_channel(topic, 'json', sid)
-        return cid
-
-    def _write(self, topic, schema, data, t_s, seq=0):
-        t = ns(t_s)
-        self._mcap.add_message(self._channel(topic, schema), t, data, t, seq)
-        self.counts[topic] += 1
-        if time.monotonic() - self._flushed > FLUSH_S:
-            self._mcap.flush()
-            self._flushed = time.monotonic()
+            cid = self._channels[topic] = self._mcap.channel(
+                topic, schema['title'], json.dumps(schema).encode(),
+                _READ if topic in _READ_TOPICS else _COUNTED)
+        self._mcap.add(cid, times_ns, [0] * len(datas) if seqs is None else seqs, datas)
 
     def frames(self, topic, codec, records, t_s, seqs):
         """One message per frame: wire records of a mavcodec.MessageCodec, their times (s)
         and sequence numbers."""
-        schema = _schema_of(codec.cls)
-        for fields, t, seq in zip(codec.json_rows(records), t_s, seqs):
-            self._write(topic, schema, control.encode(fields), t, seq)
+        self._write(topic, _schema_of(codec.cls), _json_each(codec.json_rows(records)),
+                    _ns_each(t_s), seqs)
 
     def document(self, topic, doc, t_s):
         schema = ACK_SCHEMA if topic.startswith('ack/') else CONTROL_SCHEMA
-        self._write(topic, schema, control.encode(doc), t_s)
+        self._write(topic, schema, [control.encode(doc)], [ns(t_s)])
+        if topic == 'control':
+            # on disk at once (a run has a handful): a file cut anywhere after the start
+            # still says what the run was
+            self._mcap.flush()
 
-    def location(self, topic, t_s, lat_rad, lon_rad, h_m, sigma_enu_m=None):
-        t = ns(t_s)
-        cov = [0.0] * 9
-        if sigma_enu_m is not None:
-            cov[0], cov[4], cov[8] = (float(s) ** 2 for s in sigma_enu_m)
-        fix = {'timestamp': {'sec': t // 1_000_000_000, 'nsec': t % 1_000_000_000},
-               'frame_id': 'wgs84', 'latitude': math.degrees(lat_rad),
-               'longitude': math.degrees(lon_rad), 'altitude': float(h_m),
-               'position_covariance': cov,
-               'position_covariance_type': 0 if sigma_enu_m is None else 2}
-        self._write(topic, LOCATION_FIX_SCHEMA, control.encode(fix), t_s)
+    def locations(self, topic, t_s, lat_rad, lon_rad, h_m, sigma_enu_m=None):
+        """foxglove.LocationFix messages: times (s), positions (rad, rad, m) and, if known,
+        each one's east, north, up 1-sigma (m)."""
+        t = _ns_each(t_s)
+        if sigma_enu_m is None:
+            kind, covariances = 0, repeat([0.0] * 9)
+        else:
+            # float ** 2 (libm's pow), as the log has always had them, not numpy's x * x
+            kind, covariances = 2, ([float(e) ** 2, 0.0, 0.0, 0.0, float(n) ** 2, 0.0, 0.0, 0.0,
+                                     float(u) ** 2] for e, n, u in sigma_enu_m)
+        fixes = [{'timestamp': {'sec': t_ns // 1_000_000_000, 'nsec': t_ns % 1_000_000_000},
+                  'frame_id': 'wgs84', 'latitude': lat, 'longitude': lon, 'altitude': h,
+                  'position_covariance': cov, 'position_covariance_type': kind}
+                 for t_ns, lat, lon, h, cov in zip(t, np.degrees(lat_rad).tolist(),
+                                                   np.degrees(lon_rad).tolist(),
+                                                   np.asarray(h_m, float).tolist(), covariances)]
+        self._write(topic, LOCATION_FIX_SCHEMA, _json_each(fixes), t)
 
     def malformed(self, topic, err, payload, t_s):
-        self._write('bus/malformed', MALFORMED_SCHEMA, control.encode(
+        self._write('bus/malformed', MALFORMED_SCHEMA, [control.encode(
             {'topic': topic, 'kind': err.kind, 'detail': err.detail, 'size': len(payload),
-             'data_base64': base64.b64encode(payload).decode()}), t_s)
+             'data_base64': base64.b64encode(payload).decode()})], [ns(t_s)])
 
     def summary(self, summary, t_s):
-        self._write('bus/summary', SUMMARY_SCHEMA, control.encode(summary), t_s)
+        self._write('bus/summary', SUMMARY_SCHEMA, [control.encode(summary)], [ns(t_s)])
         self.metadata('gfbench.bus', summary)
 
     def metadata(self, name, doc):
         """A metadata record: strings as they are, anything else as JSON."""
-        self._mcap.add_metadata(name, {k: v if isinstance(v, str) else control.encode(v).decode()
-                                       for k, v in doc.items()})
+        self._mcap.metadata(name, {k: v if isinstance(v, str) else control.encode(v).decode()
+                                   for k, v in doc.items()})
+
+    def flush(self):
+        """Put what has been logged so far on disk (the recorder calls this when the bus is
+        quiet, so a hard kill then loses nothing)."""
+        self._mcap.flush()
 
     def close(self):
-        self._mcap.finish()
-        self._file.close()
+        self._mcap.close()
 
 
 @cache
@@ -210,7 +207,9 @@ def _schema_of(cls):
 
 def sigma_enu_m(lat_rad, h_m, sigma_lat_rad, sigma_lon_rad, sigma_h_m):
     """East, north, up 1-sigma (m) of a position sigma in (rad, rad, m)."""
-    R_N, R_M = radii(lat_rad)
+    # radii's Python body: numba's compiled one costs the recorder ~0.25 s to load for what
+    # is a display sigma
+    R_N, R_M = radii.py_func(lat_rad)
     return (sigma_lon_rad * (R_N + h_m) * math.cos(lat_rad), sigma_lat_rad * (R_M + h_m),
             sigma_h_m)
 
@@ -241,69 +240,65 @@ def read_run(path):
     Raises LogError for a file that is not MCAP or lacks the truth, nav or start records."""
     path = str(path)
     try:
-        f = open(path, 'rb')
+        with open(path, 'rb') as f:
+            if f.read(len(MAGIC)) != MAGIC:
+                raise LogError(f"{path}: not an MCAP file (no MCAP magic at the start)")
+            f.seek(0)
+            data = f.read()
     except OSError as e:
         raise LogError(f"{path}: cannot open the run log: {e.strerror}") from None
-    with f:
-        if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
-            raise LogError(f"{path}: not an MCAP file (no MCAP magic at the start)")
-        f.seek(0)
-        raw, topics, truncated, problems = _read_records(f, path)
-    missing = [t for t in ('truth', 'nav/state', 'control') if t not in topics]
+    try:
+        log = read_messages(data, _READ_TOPICS)
+    except UnsupportedCompression as e:
+        raise LogError(f"{path}: cannot read its {e}") from None
+    problems = []
+    if log.error:
+        problems.append(f"{path}: the file ends early or is corrupt after {log.read_to} bytes "
+                        f"({log.error}); read as far as it goes")
+    elif not log.finished:
+        problems.append(f"{path}: no MCAP footer: the recorder did not finish the file")
+    truncated = bool(problems)
+    missing = [t for t in ('truth', 'nav/state', 'control') if t not in log.topics]
     if missing:
         raise LogError(f"{path}: not a gfbench run log: no {', '.join(missing)} channel"
                        + (" (the file is truncated)" if truncated else ""))
-    docs = [orjson.loads(d) for d in raw['control']]
+    docs = _json(path, log, 'control')
     start = next((d for d in docs if d.get('type') == 'start'), None)
     if start is None:
         raise LogError(f"{path}: the control channel has no start document")
     ends = {d['role']: d for d in docs if d.get('type') == 'end'}
     problems += [f"{d['role']} failed: {d.get('message')}" for d in docs if d.get('type') == 'error']
     ctx = control.gps_context(start)
-    truth = truth_from(_wire(raw, 'truth'))
-    gps = gps_from(_wire(raw, 'gps'), ctx)
-    states = _states(_wire(raw, 'nav/state'), _wire(raw, 'nav/sigma'), start['n_sensors'],
-                     problems)
-    innovations = innovations_from(_wire(raw, 'nav/innovation'))
+    truth = truth_from(_wire(path, log, 'truth'))
+    gps = gps_from(_wire(path, log, 'gps'), ctx)
+    states = _states(_wire(path, log, 'nav/state'), _wire(path, log, 'nav/sigma'),
+                     start['n_sensors'], problems)
+    innovations = innovations_from(_wire(path, log, 'nav/innovation'))
     nav_end = ends.get('nav')
-    messages = _messages(raw, ends, problems)
+    messages = _messages(path, log, ends, problems)
     for role in ['bench'] + [r for r in start.get('consumers', []) if r != 'record']:
         if role not in ends:
             problems.append(f"no end document from {role}: the run did not finish")
-    return RunLog(path, start, truth, gps, len(raw['imu']), states, innovations,
+    return RunLog(path, start, truth, gps, log.counts['imu'], states, innovations,
                   nav_end['summary'] if nav_end else None, messages,
                   nav_end.get('realtime') if nav_end else None, truncated, tuple(problems))
 
 
-def _read_records(f, path):
-    """Messages' data per topic, the topics registered, truncated?, problems."""
-    raw = {t: [] for t in _DATA_TOPICS + ('control', 'bus/malformed', 'bus/summary')}
-    channels, truncated, problems = {}, False, []
-    finished = False
+def _json(path, log, topic):
+    """The JSON values of a topic's messages (one orjson call for them all)."""
+    datas = log.data[topic]
     try:
-        for rec in StreamReader(f, validate_crcs=True).records:
-            if isinstance(rec, Message):
-                topic = channels.get(rec.channel_id)
-                if topic in raw:
-                    raw[topic].append(rec.data)
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec.topic
-            elif isinstance(rec, Footer):
-                finished = True
-    except (McapError, zstandard.ZstdError, ValueError, EOFError, struct.error) as e:
-        truncated = True
-        problems.append(f"{path}: the file ends early or is corrupt after {f.tell()} bytes "
-                        f"({type(e).__name__}{': ' + str(e) if str(e) else ''}); read as far "
-                        "as it goes")
-    if not finished and not truncated:
-        truncated = True
-        problems.append(f"{path}: no MCAP footer: the recorder did not finish the file")
-    return raw, set(channels.values()), truncated, problems
+        values = orjson.loads(b'[' + b','.join(datas) + b']')
+    except orjson.JSONDecodeError as e:
+        raise LogError(f"{path}: a {topic} message is not JSON ({e})") from None
+    if len(values) != len(datas):
+        raise LogError(f"{path}: a {topic} message holds more than one JSON value")
+    return values
 
 
-def _wire(raw, stream):
+def _wire(path, log, stream):
     """The wire records of a stream's logged JSON messages."""
-    return codec(stream).from_json([orjson.loads(d) for d in raw[stream]])
+    return codec(stream).from_json(_json(path, log, stream))
 
 
 def _states(state, sigma, n_sensors, problems):
@@ -323,14 +318,14 @@ def _states(state, sigma, n_sensors, problems):
     return nav_from(state[i], sigma[j])
 
 
-def _messages(raw, ends, problems):
+def _messages(path, log, ends, problems):
     published = {}
     for role in ('bench', 'nav'):
         if role in ends:
             published.update(ends[role].get('published', {}))
     streams = {}
     for topic in _DATA_TOPICS:
-        row = {'received': len(raw[topic])}
+        row = {'received': log.counts[topic]}
         if topic in published:
             row['published'] = published[topic]
             row['lost'] = max(published[topic] - row['received'], 0)
@@ -338,14 +333,15 @@ def _messages(raw, ends, problems):
                 problems.append(f"{topic}: {row['lost']} of {published[topic]} published "
                                 "messages are missing from the log")
         streams[topic] = row
-    malformed = Counter(orjson.loads(d)['kind'] for d in raw['bus/malformed'])
+    malformed = Counter(d['kind'] for d in _json(path, log, 'bus/malformed'))
     # the recorder's own sequence checks, in its closing summary (absent if it was killed)
-    seen = orjson.loads(raw['bus/summary'][-1])['streams'] if raw['bus/summary'] else None
+    summaries = _json(path, log, 'bus/summary')
+    seen = summaries[-1]['streams'] if summaries else None
     for topic, row in streams.items():
         row['reordered'] = seen[topic]['reordered'] if seen and topic in seen else None
     nav_end = ends.get('nav')
     return {'published': sum(published.get(t, 0) for t in _DATA_TOPICS),
-            'received': sum(len(raw[t]) for t in _DATA_TOPICS),
+            'received': sum(log.counts[t] for t in _DATA_TOPICS),
             'lost': sum(row.get('lost', 0) for row in streams.values()),
             'malformed': sum(malformed.values()),
             'reordered': sum(r['reordered'] or 0 for r in streams.values()) if seen else None,

@@ -10,9 +10,11 @@ the missing fix is not on its way; the oldest sample then goes ahead without it,
 fix counts as lost (or late, if it turns up after all). The same happens at the end.
 
 Bus samples are batches of frames (wire); what the nav publishes goes out batched the same
-way: whatever one incoming batch produced, one bus sample per stream. Malformed frames are
-counted and skipped (integrity); IMU samples that arrive after a later one are dropped and
-counted as reordered (the filter integrates in sample order). NavFeed is that logic alone,
+way: whatever one incoming batch produced, one bus sample per stream. Malformed frames (and
+GF_IMU frames whose count is not the run's array size) are counted and skipped (integrity);
+IMU samples that arrive after a later one are dropped and counted as reordered (the filter
+integrates in sample order). The samples of a batch are checked at once and go to the runner
+in runs (each piece that needs the same fixes), not one by one. NavFeed is that logic alone,
 with no bus: tests drive it with payloads in any order.
 """
 import sys
@@ -21,7 +23,7 @@ from collections import deque
 import numpy as np
 
 from bench.sensors import imu_array
-from nav.filter import INNOVATION_DTYPE, nav_dtype
+from nav.filter import INNOVATION_DTYPE
 from nav.runner import NavRunner, warm_up
 
 from . import control
@@ -31,7 +33,7 @@ from .integrity import BusHealth
 from .pipeline import nav_config
 from .proc import add_process_arguments, run_process, stderr_log, module_main
 from .realtime import Deadlines, summary_line
-from .wire import Encoder, decode, gps_from, innovation_records, nav_records
+from .wire import Encoder, MalformedFrame, decode, gps_from, innovation_records, nav_records
 
 ROLE = 'nav'
 NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
@@ -49,7 +51,8 @@ class NavFeed:
         self.start = None
         self.early = []             # data that overtook the start document
         self.runner = None
-        self.held = deque()         # IMU samples waiting for their fixes
+        self.held = deque()         # runs of IMU samples waiting for their fixes:
+        self.n_held = 0             # (t_s, seq, gps_before, A) arrays; how many samples
         self.fixes = {}             # fix index -> GPS_DTYPE record, not yet applied
         self.next_fix = 0           # fixes below this index have been applied or given up
         self.consumed = 0           # IMU samples fed to the runner
@@ -87,10 +90,9 @@ class NavFeed:
         cfg = nav_config(profile, d['grade'], d['filter'])
         array = imu_array(profile.imu)
         self.runner = NavRunner(cfg, array, profile.imu.rate_hz, start.nav_start)
-        self.state_dtype = nav_dtype(array.size)
         self.gps_context = start.gps_context
         if d.get('realtime'):
-            # first use costs ~0.2 s (numba's cache, numpy): pay it in the start document's
+            # first use costs ~0.4 s (numba's cache, numpy): pay it in the start document's
             # lead time, not on the first samples' deadlines
             warm_up(cfg, array, profile.imu.rate_hz)
             self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
@@ -105,16 +107,26 @@ class NavFeed:
         for e in errors:
             self.health.bad(name, e)
         if name == 'imu':
-            for t_s, seq, before, count, A in zip(records['t_s'].tolist(),
-                                                  records['seq'].tolist(),
-                                                  records['gps_before'].tolist(),
-                                                  records['count'].tolist(), records['accel']):
-                if self.health.observe('imu', seq)[1]:
-                    self.log(f"IMU sample {seq} arrived after later ones: dropped")
-                    continue
-                self.held.append((t_s, seq, before, A[:count]))
+            m = self.runner.array.size
+            wrong = records['count'] != m
+            for seq, count in zip(records['seq'][wrong].tolist(), records['count'][wrong].tolist()):
+                self.health.bad(name, MalformedFrame('unexpected', f"GF_IMU {seq} has {count} "
+                                                     f"accelerometers, the run's array {m}"))
+            if wrong.any():
+                records = records[~wrong]
+            late = self.health.observe_run('imu', records['seq'])
+            for seq in records['seq'][late].tolist():
+                self.log(f"IMU sample {seq} arrived after later ones: dropped")
+            if late.any():
+                records = records[~late]
+            if len(records):
+                # a run of samples, handed to the runner in pieces as their fixes come
+                self.held.append((records['t_s'], records['seq'], records['gps_before'],
+                                  records['accel'][:, :m]))
+                self.n_held += len(records)
                 if self.deadlines:
-                    self.deadlines.received(seq)
+                    for seq in records['seq'].tolist():
+                        self.deadlines.received(seq)
         else:
             fixes = gps_from(records, self.gps_context)
             for fix, seq in zip(fixes, seqs):
@@ -133,28 +145,39 @@ class NavFeed:
             self._release(force=True)
 
     def _release(self, force=False):
+        """Feed the held samples whose fixes are all here, in order, a piece at a time: the
+        leading samples of the oldest run that need the same fixes."""
         runner = self.runner
         while self.held:
             t_s, seq, before, A = self.held[0]
-            waiting = before > self.next_fix and any(i not in self.fixes
-                                                     for i in range(self.next_fix, before))
+            need = int(before[0])
+            waiting = need > self.next_fix and any(i not in self.fixes
+                                                   for i in range(self.next_fix, need))
             if waiting and not (force or self.ending):
                 break
+            # forced, the first sample goes without its missing fixes; the samples after
+            # it that need no other fix then follow as usual
             force = False
-            for i in range(self.next_fix, before):
+            for i in range(self.next_fix, need):
                 fix = self.fixes.pop(i, None)
                 if fix is not None:
                     runner.on_gps(fix)
                 else:
-                    self.log(f"IMU sample {seq} goes ahead without GPS fix {i} "
-                             f"({len(self.held)} samples held)")
-            self.next_fix = max(self.next_fix, before)
-            runner.on_imu(t_s, A)
+                    self.log(f"IMU sample {seq[0]} goes ahead without GPS fix {i} "
+                             f"({self.n_held} samples held)")
+            self.next_fix = max(self.next_fix, need)
+            k = int(np.argmax(before != need)) or len(before)
+            runner.on_imu(t_s[:k], A[:k])
             if self.deadlines:
-                self.deadlines.processed(seq, t_s)
-            self.held.popleft()
-            self.consumed += 1
-            self.t_s = t_s
+                for n, t in zip(seq[:k].tolist(), t_s[:k].tolist()):
+                    self.deadlines.processed(n, t)
+            if k == len(before):
+                self.held.popleft()
+            else:
+                self.held[0] = (t_s[k:], seq[k:], before[k:], A[k:])
+            self.n_held -= k
+            self.consumed += k
+            self.t_s = float(t_s[k - 1])
             self.ack(self.consumed, self.t_s)
         self._publish_new()
 
@@ -165,9 +188,7 @@ class NavFeed:
         n = self.published
         if n['nav/state'] < len(f.states):
             seq = n['nav/state']
-            for name, records in zip(('nav/state', 'nav/sigma'),
-                                     nav_records(seq, np.array(f.states[seq:],
-                                                               dtype=self.state_dtype))):
+            for name, records in zip(('nav/state', 'nav/sigma'), nav_records(seq, f.states[seq:])):
                 self.publish(name, records)
                 n[name] += len(records)
         if n['nav/innovation'] < len(f.innovations):

@@ -172,15 +172,21 @@ def gps_before(t_s, t_avail_s):
 
 
 def stream(run):
-    """Yield ('gps', fix) and ('imu', t_s, A) in delivery order (see nav.runner)."""
-    fixes = run.gps
-    before = gps_before(run.truth['t_s'], fixes['t_avail_s'])
-    j = 0
-    for k, t in enumerate(run.truth['t_s']):
-        while j < before[k]:
-            yield ('gps', fixes[j])
-            j += 1
-        yield ('imu', float(t), run.imu[k])
+    """Yield ('gps', fix) and ('imu', t_s, A) in delivery order (see nav.runner), the IMU
+    samples in runs of consecutive ones: times (k,), outputs (k, m), a run between fixes."""
+    fixes, t_s = run.gps, run.truth['t_s']
+    before = gps_before(t_s, fixes['t_avail_s'])
+    # fix j goes just before the first sample that counts it; fixes no sample counts never go
+    delivered = int(before[-1]) if len(before) else 0
+    first = np.searchsorted(before, np.arange(1, delivered + 1))
+    k = 0
+    for j, k_j in enumerate(first):
+        if k_j > k:
+            yield ('imu', t_s[k:k_j], run.imu[k:k_j])
+            k = k_j
+        yield ('gps', fixes[j])
+    if k < len(t_s):
+        yield ('imu', t_s[k:], run.imu[k:])
 
 
 def navigate(run, cfg):

@@ -8,11 +8,12 @@ finishes the file when the run is over: the bench has ended, every other consume
 ended or left, and what they said they published has arrived (or nothing more came for
 QUIET_S). SIGINT/SIGTERM finish the file early.
 """
-import math
 import signal
 import sys
 import threading
 from pathlib import Path
+
+import numpy as np
 
 from . import control
 from .bus import Inbox
@@ -77,33 +78,37 @@ class Recording:
         self.out.frames(topic, c, records, t_s, seqs)
         self._track(topic, records, t_s)
         if topic == 'imu':
-            for t in t_s:
-                self.imu += 1
-                self.ack(self.imu, t, False)
+            # one ack per batch: every sample of it is logged by now
+            self.imu += len(records)
+            self.ack(self.imu, self.t_s, False)
             self._maybe_done()
 
     def _track(self, topic, records, t_s):
         """The LocationFix tracks (Foxglove's map)."""
         if topic == 'truth':
-            for r, t in zip(records, t_s):
-                self.out.location('truth/fix', t, r['lat_rad'], r['lon_rad'], r['h_m'])
+            self.out.locations('truth/fix', t_s, records['lat_rad'], records['lon_rad'],
+                               records['h_m'])
         elif topic == 'gps' and self.start is not None:
             g = self.start['gps']
-            for r, t in zip(records, t_s):
-                lat, lon, h = math.radians(r['lat'] / 1e7), math.radians(r['lon'] / 1e7), \
-                    r['alt'] / 1e3
-                sigma = (sigma_enu_m(lat, h, g['sigma_lat_rad'], g['sigma_lon_rad'],
-                                     g['sigma_h_m'])
-                         if g['sigma_lat_rad'] is not None else None)
-                self.out.location('gps/fix', t, lat, lon, h, sigma)
+            lat, lon = np.radians(records['lat'] / 1e7), np.radians(records['lon'] / 1e7)
+            h = records['alt'] / 1e3
+            sigma = ([sigma_enu_m(la, hh, g['sigma_lat_rad'], g['sigma_lon_rad'], g['sigma_h_m'])
+                      for la, hh in zip(lat.tolist(), h.tolist())]
+                     if g['sigma_lat_rad'] is not None else None)
+            self.out.locations('gps/fix', t_s, lat, lon, h, sigma)
         elif topic == 'nav/state':
-            self.states.update((int(r['seq']), r) for r in records)
+            self.states.update(zip(records['seq'].tolist(),
+                                   records[['lat_rad', 'lon_rad', 'h_m']].tolist()))
         elif topic == 'nav/sigma':
-            for r, t in zip(records, t_s):
-                s = self.states.pop(int(r['seq']), None)
-                if s is not None:
-                    self.out.location('nav/fix', t, s['lat_rad'], s['lon_rad'], s['h_m'],
-                                      sigma_enu_m(s['lat_rad'], s['h_m'], *r['sigma_r']))
+            fixes = [(t, self.states.pop(seq), sigma_r) for seq, t, sigma_r in
+                     zip(records['seq'].tolist(), t_s, records['sigma_r'].tolist())
+                     if seq in self.states]
+            if fixes:
+                t, position, sigma_r = zip(*fixes)
+                lat, lon, h = np.array(position).T
+                self.out.locations('nav/fix', t, lat, lon, h,
+                                   [sigma_enu_m(la, hh, *s) for la, hh, s in
+                                    zip(lat.tolist(), h.tolist(), sigma_r)])
 
     def _document(self, topic, payload):
         try:
@@ -197,6 +202,7 @@ class Recorder:
             while not stop.is_set() and not rec.complete():
                 item = self._inbox.get(POLL_S)
                 if item is None:
+                    self.log_file.flush()       # a quiet bus: what came is on disk
                     quiet += POLL_S
                     if rec.waiting_only_for_stragglers() and quiet >= QUIET_S:
                         break

@@ -9,8 +9,12 @@ test in tests/ checks every block against the mechanisation.
 import math
 
 import numpy as np
+from numba import njit
+from numba.extending import register_jitable
 
 from . import earth
+from .accel_array import quad_jacobian
+from .linalg import matmul
 from .rotation import skew
 
 DR = slice(0, 3)
@@ -20,23 +24,29 @@ DW = slice(9, 12)
 DB = slice(12, None)      # one lumped bias per accelerometer: 6 for the cube -> 18 states
 
 
+@register_jitable
 def n_states(n_sensors):
     return 12 + n_sensors
 
 
 def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
-    """F of eq. (26) for the current navigation state.
+    """F of eq. (26) for the current navigation state."""
+    return _system_matrix(array.P_f, array.P_w, array.K_f, array.K_w, float(lat), float(h),
+                          np.asarray(v_n, float), np.asarray(C_nb, float),
+                          np.asarray(f_n, float), np.asarray(omega_ib_b, float))
 
-    Built from scalars and 3x3 literals: it runs every filter epoch and numpy's per-call
-    overhead, not arithmetic, is its cost.
-    """
-    n = n_states(array.size)
+
+@njit(cache=True)
+def _system_matrix(P_f, P_w, K_f, K_w, lat, h, v_n, C_nb, f_n, omega_ib_b):
+    # compiled: F runs every filter epoch, and in numpy per-call overhead on its 3 x 3
+    # blocks, not arithmetic, was its cost; the accelerometer array comes as its matrices
+    n = n_states(P_f.shape[1])
     F = np.zeros((n, n))
     R_N, R_M = earth.radii(lat)
     rn, rm = R_N + h, R_M + h
     s, c = math.sin(lat), math.cos(lat)
     t = s / c
-    vn, ve, vd = v_n
+    vn, ve = v_n[0], v_n[1]
     we = earth.OMEGA_E
     # the radii's own latitude derivatives (small; kept so F is the exact Jacobian)
     dRN = R_N * earth.E2 * s * c / (1 - earth.E2 * s * s)
@@ -44,47 +54,53 @@ def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
     # omega_ie, omega_en (eq. (6)) and their partials w.r.t. (lat, lon, h) and v_n
     w_ie = (we * c, 0.0, -we * s)
     w_en = (ve / rn, -vn / rm, -ve * t / rn)
-    dwie_dr = np.array([[-we * s, 0, 0], [0, 0, 0], [-we * c, 0, 0]])
-    dwen_dr = np.array([[-ve * dRN / rn**2, 0, -ve / rn**2],
-                        [vn * dRM / rm**2, 0, vn / rm**2],
-                        [-ve / (c * c * rn) + ve * t * dRN / rn**2, 0, ve * t / rn**2]])
-    dwen_dv = np.array([[0, 1 / rn, 0], [-1 / rm, 0, 0], [0, -t / rn, 0]])
+    # (3 x 3 literals as tuples: numba keeps those in registers, nested lists on the heap)
+    dwie_dr = np.array(((-we * s, 0.0, 0.0), (0.0, 0.0, 0.0), (-we * c, 0.0, 0.0)))
+    dwen_dr = np.array(((-ve * dRN / rn**2, 0.0, -ve / rn**2),
+                        (vn * dRM / rm**2, 0.0, vn / rm**2),
+                        (-ve / (c * c * rn) + ve * t * dRN / rn**2, 0.0, ve * t / rn**2)))
+    dwen_dv = np.array(((0.0, 1 / rn, 0.0), (-1 / rm, 0.0, 0.0), (0.0, -t / rn, 0.0)))
     V = skew(v_n)
     # eq. (9)-(11): F_rr, F_rv (lat' = vN/(R_M+h), lon' = vE/((R_N+h) cos lat), h' = -vD)
-    F[DR, DR] = [[-vn * dRM / rm**2, 0, -vn / rm**2],
-                 [ve * t / (rn * c) - ve * dRN / (rn**2 * c), 0, -ve / (rn**2 * c)],
-                 [0, 0, 0]]
-    F[0, 3], F[1, 4], F[2, 5] = 1 / rm, 1 / (rn * c), -1.0
+    F[DR, DR] = np.array(((-vn * dRM / rm**2, 0.0, -vn / rm**2),
+                          (ve * t / (rn * c) - ve * dRN / (rn**2 * c), 0.0, -ve / (rn**2 * c)),
+                          (0.0, 0.0, 0.0)))
+    F[DR, DV] = np.diag(np.array((1 / rm, 1 / (rn * c), -1.0)))
     # eq. (14)-(16): F_vr, F_vv from v' = C f - (2 w_ie + w_en) x v + g
-    F[DV, DR] = V @ (2 * dwie_dr + dwen_dr)
+    F[DV, DR] = matmul(V, 2 * dwie_dr + dwen_dr)
     dg_dlat, dg_dh = earth.dgravity_down(lat, h)
-    F[5, 0] += dg_dlat
-    F[5, 2] += dg_dh
-    F[DV, DV] = V @ dwen_dv - skew((2 * w_ie[0] + w_en[0], w_en[1], 2 * w_ie[2] + w_en[2]))
+    F[DV, DR][2, 0] += dg_dlat          # g is along down: the (vD; lat, h) entries
+    F[DV, DR][2, 2] += dg_dh
+    F[DV, DV] = matmul(V, dwen_dv) - skew((2 * w_ie[0] + w_en[0], w_en[1], 2 * w_ie[2] + w_en[2]))
     # eq. (14), (17): f^n x E^n
     F[DV, EPS] = skew(f_n)
     # eq. (22), (24): C L Omega, generalised to any array as C d(K_f m(w))/dw
-    F[DV, DW] = C_nb @ array.dK_f(omega_ib_b)
+    F[DV, DW] = matmul(C_nb, quad_jacobian(K_f, omega_ib_b))
     # eq. (22)-(23): -C P_f (the cube: -C J2 / (2 sqrt 2))
-    F[DV, DB] = -C_nb @ array.P_f
+    F[DV, DB] = -matmul(C_nb, P_f)
     # eq. (18)-(20): F_er, F_ev, -(w_in x), -C
     F[EPS, DR] = dwie_dr + dwen_dr
     F[EPS, DV] = dwen_dv
     F[EPS, EPS] = -skew((w_ie[0] + w_en[0], w_en[1], w_ie[2] + w_en[2]))
     F[EPS, DW] = -C_nb
     # eq. (21): -P_w (the cube: -J1 / (2 sqrt 2 L)); general arrays add the centripetal leak
-    F[DW, DW] = array.dK_w(omega_ib_b)
-    F[DW, DB] = -array.P_w
+    F[DW, DW] = quad_jacobian(K_w, omega_ib_b)
+    F[DW, DB] = -P_w
     # eq. (23): db' = wb, a random walk: its row stays zero
     return F
 
 
 def noise_matrix(array, C_nb):
     """G of eq. (27): w = [wa (m sensor noises), wb (m bias walks)] (eq. (28))."""
-    m = array.size
+    return _noise_matrix(array.P_f, array.P_w, np.asarray(C_nb, float))
+
+
+@njit(cache=True)
+def _noise_matrix(P_f, P_w, C_nb):
+    m = P_f.shape[1]
     G = np.zeros((n_states(m), 2 * m))
-    G[DV, :m] = C_nb @ array.P_f
-    G[DW, :m] = array.P_w
+    G[DV, :m] = matmul(C_nb, P_f)
+    G[DW, :m] = P_w
     G[DB, m:] = np.eye(m)
     return G
 

@@ -1,19 +1,21 @@
 """The GF-INS: mechanisation + 18-state error-state Kalman filter, closed loop (Fig. 2).
 
-Feed IMU samples (`add_imu`) and GPS fixes (`add_gps`) in time order; every epoch (a block
-of IMU samples, 0.1 s by default) the INS integrates the block, the covariance is
-propagated with F of eq. (26) and G of eq. (27), the measurements due are applied
-(GPS: eq. (29)-(32); alignment: zero velocity and zero rate; fixed-wing: body-lateral
-velocity), and the estimated errors are fed back into the INS and reset to zero.
-Outputs accumulate in `states` and `innovations` (numpy structured records).
+Feed IMU samples (`add_imu`, runs of any length) and GPS fixes (`add_gps`) in time order;
+every epoch (a block of IMU samples, 0.1 s by default) the INS integrates the block, the
+covariance is propagated with F of eq. (26) and G of eq. (27), the measurements due are
+applied (GPS: eq. (29)-(32); alignment: zero velocity and zero rate; fixed-wing:
+body-lateral velocity), and the estimated errors are fed back into the INS and reset to zero.
+Outputs accumulate in `states` (a nav_dtype array) and `innovations` (INNOVATION_DTYPE
+records).
 """
 from collections import deque
 
 import numpy as np
+from numba import njit
 
 from . import earth, kalman, measurements, realign
 from .errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, noise_psd, system_matrix
-from .mechanisation import POS, VEL, NavState, Strapdown
+from .mechanisation import HGT, LAT, LON, POS, QUAT, RATE, VEL, NavState, Strapdown
 from .rotation import mat_from_euler, quat_from_mat
 from .stats import chi2_ppf
 
@@ -57,7 +59,8 @@ class GfIns:
         self.Q = noise_psd(array, cfg.sensor.noise_density ** 2 / 2, cfg.bias_walk_psd)
         self.gate = chi2_ppf(cfg.gps_gate_probability, 6)
         self.align_until = state0.t_s + cfg.alignment_s if (align and cfg.alignment_s) else None
-        self._buf = []
+        self._buf = np.empty((self.block_len, array.size))     # an epoch's samples so far
+        self._n_buf = 0
         self._gps = deque()
         self._history = deque(maxlen=64)      # (t, [lat, lon, h, v_n], corrections so far)
         self._corrections = np.zeros(6)       # sum of the position/velocity feedbacks
@@ -68,26 +71,44 @@ class GfIns:
         self._prev_fix = None
         self._A_prev = None                   # the previous block's mean outputs
         self._bias_accepted = (self.ins.b.copy(), self.P[DB, DB].copy())   # at the last good fix
-        self._recent_f_b = deque(maxlen=int(round(1.0 / cfg.epoch_s)))  # block means, last 1 s
+        # the last second's block mean outputs, bias-compensated (for re-alignment)
+        self._recent_A = deque(maxlen=int(round(1.0 / cfg.epoch_s)))
+        self._db_diagonal = (np.arange(self.n)[DB],) * 2    # P[DB, DB]'s diagonal
         self.rejected = 0
         self.realignments = []              # (t, reason) of each re-alignment from GPS
         self.diverged_at = None
-        self.states = []
-        self._nav_dtype = nav_dtype(array.size)
+        self._states = np.zeros(1024, nav_dtype(array.size))   # grows by doubling
+        self._n_states = 0
         self.innovations = []
         self._remember()
         self._output()
 
     # -- inputs ------------------------------------------------------------------------
     def add_imu(self, A):
-        self._buf.append(A)
-        if len(self._buf) == self.block_len:
-            block = np.asarray(self._buf, dtype=float)
-            self._buf.clear()
-            self._epoch(block)
+        """Consecutive IMU samples A (k, m), any k: each epoch runs once its block is whole."""
+        A = np.ascontiguousarray(A, dtype=float)
+        i = 0
+        if self._n_buf:
+            i = min(self.block_len - self._n_buf, len(A))
+            self._buf[self._n_buf:self._n_buf + i] = A[:i]
+            self._n_buf += i
+            if self._n_buf < self.block_len:
+                return
+            self._n_buf = 0
+            self._epoch(self._buf)
+        while len(A) - i >= self.block_len:
+            self._epoch(A[i:i + self.block_len])
+            i += self.block_len
+        self._n_buf = len(A) - i
+        self._buf[:self._n_buf] = A[i:]
 
     def add_gps(self, fix):
         self._gps.append(fix)
+
+    @property
+    def states(self):
+        """The nav_dtype records output so far (a view: copy to keep)."""
+        return self._states[:self._n_states]
 
     @property
     def aligning(self):
@@ -96,11 +117,11 @@ class GfIns:
     # -- one epoch ---------------------------------------------------------------------
     def _epoch(self, block):
         cfg, ins = self.cfg, self.ins
+        A_mean = block.sum(0) / len(block)
         if self.aligning:
-            self._check_motion(block)
+            self._check_motion(A_mean)
+        self._recent_A.append(A_mean - ins.b)
         f_n = ins.run(block, self.dt)
-        self._recent_f_b.append(ins.f_b_mean)
-        A_mean = block.mean(0)
         C_nb = ins.C_nb
         F = system_matrix(self.array, ins.lat, ins.h, ins.v_n, C_nb, f_n, ins.omega_ib_b)
         Phi, Qd = kalman.discretise(F, noise_matrix(self.array, C_nb), self.Q, cfg.epoch_s)
@@ -108,7 +129,7 @@ class GfIns:
         if self._A_prev is not None:
             # eq. (23) lumps the scale factor into the bias: b_j = dbr_j + dsr_j A_j, so a
             # change of A_j moves b_j by dsr_j dA_j, unknown with the datasheet's sigma
-            self.P[DB, DB] += np.diag((cfg.sensor.scale_factor * (A_mean - self._A_prev)) ** 2)
+            self.P[self._db_diagonal] += (cfg.sensor.scale_factor * (A_mean - self._A_prev)) ** 2
         self._A_prev = A_mean
         self._epochs += 1
         self._remember()
@@ -125,10 +146,9 @@ class GfIns:
                 pseudo = [measurements.lateral_velocity(ins.v_n, C_nb,
                                                         cfg.lateral_velocity_sigma_mps, n)]
             for z, H, R in pseudo:
-                u = kalman.update(x, self.P, z, H, R)
-                x, self.P = x + u.dx, u.P
+                x, self.P = kalman.update(x, self.P, z, H, R)
         self._feedback(x)
-        if not np.all(np.isfinite(self.P)) or not np.isfinite(ins.lat):
+        if not np.isfinite(self.P).all() or not np.isfinite(ins.lat):
             self._diverge("non-finite state or covariance")
         if self._epochs % self.output_every == 0:
             self._output()
@@ -139,8 +159,7 @@ class GfIns:
         nu, S, nis = kalman.innovation(x, self.P, z, H, R)
         accepted = nis <= self.gate
         if accepted:
-            u = kalman.update(x, self.P, z, H, R)
-            x, self.P = x + u.dx, u.P
+            x, self.P = kalman.update(x, self.P, z, H, R)
             self._reject_streak = 0
             # biases as corrected by this fix (the epoch's feedback removes x[DB])
             self._bias_accepted = (self.ins.b - x[DB], self.P[DB, DB].copy())
@@ -175,7 +194,10 @@ class GfIns:
         (a J1 combination a few mg off runs the rate away within a second of re-aligning).
         Returns the zero error state."""
         cfg, ins = self.cfg, self.ins
-        C_nb, omega_nb_n = realign.from_gps(np.mean(self._recent_f_b, 0), prev, fix)
+        # the last second's mean body specific force; without the centripetal term, which
+        # needs the rate being re-aligned (< 0.01 m/s^2 at aircraft rates)
+        f_b = np.mean(self._recent_A, 0) @ self.array.P_f.T
+        C_nb, omega_nb_n = realign.from_gps(f_b, prev, fix)
         lat, h = float(fix['lat_rad']), float(fix['h_m'])
         omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, fix['v_n'])
         dt_fix = ins.t - float(fix['t_s'])          # the fix is this old (latency)
@@ -217,8 +239,8 @@ class GfIns:
         self._corrections += np.concatenate([x[DR], x[DV]])
         self.ins.correct(x[DR], x[DV], x[EPS], x[DW], x[DB])
 
-    def _check_motion(self, block):
-        f_b = block.mean(0) @ self.array.P_f.T
+    def _check_motion(self, A_mean):
+        f_b = A_mean @ self.array.P_f.T
         if self._f_ref is None:
             self._f_ref = f_b
         elif np.max(np.abs(f_b - self._f_ref)) > self.cfg.motion_threshold_mps2:
@@ -230,15 +252,11 @@ class GfIns:
 
     # -- outputs -----------------------------------------------------------------------
     def _output(self):
-        ins = self.ins
-        rec = np.zeros((), self._nav_dtype)
-        sig = np.sqrt(np.diag(self.P))
-        rec['t_s'], rec['lat_rad'], rec['lon_rad'], rec['h_m'] = ins.t, ins.lat, ins.lon, ins.h
-        rec['v_n'], rec['q_nb'], rec['omega_ib_b'], rec['bias'] = ins.v_n, ins.q_nb, ins.omega_ib_b, ins.b
-        rec['sigma_r'], rec['sigma_v'], rec['sigma_eps'] = sig[DR], sig[DV], sig[EPS]
-        rec['sigma_omega'], rec['sigma_bias'] = sig[DW], sig[DB]
-        rec['aligning'] = self.aligning
-        self.states.append(rec)
+        if self._n_states == len(self._states):
+            self._states = np.concatenate([self._states, np.zeros_like(self._states)])
+        _write_state(self._states, self._n_states, self.ins.t, self.ins.x, self.ins.b, self.P,
+                     self.aligning)
+        self._n_states += 1
 
     def summary(self):
         nis = np.array([r['nis'] for r in self.innovations])
@@ -249,6 +267,26 @@ class GfIns:
                 "diverged": self.diverged_at is not None,
                 "diverged_at_s": self.diverged_at[0] if self.diverged_at else None,
                 "divergence_reason": self.diverged_at[1] if self.diverged_at else None}
+
+
+@njit(cache=True)
+def _write_state(states, i, t, x, b, P, aligning):
+    """states[i] (nav_dtype) from the INS state x, its biases b and the covariance P."""
+    # compiled: a structured record's 14 fields cost numpy more than the filter's algebra
+    out = states[i]
+    sig = np.sqrt(np.diag(P))
+    out['t_s'] = t
+    out['lat_rad'], out['lon_rad'], out['h_m'] = x[LAT], x[LON], x[HGT]
+    out['v_n'][:] = x[VEL]
+    out['q_nb'][:] = x[QUAT]
+    out['omega_ib_b'][:] = x[RATE]
+    out['bias'][:] = b
+    out['sigma_r'][:] = sig[DR]
+    out['sigma_v'][:] = sig[DV]
+    out['sigma_eps'][:] = sig[EPS]
+    out['sigma_omega'][:] = sig[DW]
+    out['sigma_bias'][:] = sig[DB]
+    out['aligning'] = aligning
 
 
 def _ratio(a, b, name_a, name_b):

@@ -4,12 +4,17 @@ Knows nothing about navigation: states, measurements and noises are plain arrays
 Letters: F (continuous system), G (noise input), Q (noise spectral density), Phi and Qd
 (their discrete equivalents over dt), H, R (measurement), P (covariance), K (gain),
 nu (innovation), S (its covariance).
+
+discretise, predict and update run every filter epoch and are compiled with numba: at
+tens of states numpy's per-call overhead, not arithmetic, was their cost.
 """
-from dataclasses import dataclass
-
 import numpy as np
+from numba import njit
+
+from .linalg import matmul
 
 
+@njit(cache=True)
 def discretise(F, G, Q, dt):
     """(Phi, Qd) over dt, to third order in F dt.
 
@@ -19,20 +24,18 @@ def discretise(F, G, Q, dt):
     With |F dt| ~ 0.3 at the filter's 0.1 s epochs the truncation is < 1e-3 relative;
     tests compare it with the exact van Loan exponential.
     """
-    n = F.shape[0]
     A = F * dt
-    A2 = A @ A
-    Phi = np.eye(n) + A + A2 / 2 + A2 @ A / 6
-    W = (G * np.diag(Q)) @ G.T if _is_diagonal(Q) else G @ Q @ G.T
-    FW = F @ W
-    FWFt = FW @ F.T
-    F2W = F @ FW
-    Qd = W * dt + (FW + FW.T) * (dt**2 / 2) + (F2W + F2W.T + 2 * FWFt) * (dt**3 / 6)
+    A2 = matmul(A, A)
+    # A^3 as A A^2: every product has the sparse A on the left (linalg.matmul)
+    Phi = np.eye(F.shape[0]) + A + A2 / 2 + matmul(A, A2) / 6
+    W = matmul(matmul(G, Q), G.T)
+    # with B = A W and S = B + B^T the series is Qd = (W + S/2 + (A S + (A S)^T)/6) dt,
+    # as A W A^T = A B^T is symmetric: two products instead of four
+    B = matmul(A, W)
+    S = B + B.T
+    AS = matmul(A, S)
+    Qd = (W + S / 2 + (AS + AS.T) / 6) * dt
     return Phi, Qd
-
-
-def _is_diagonal(Q):
-    return not np.any(Q - np.diag(np.diag(Q)))
 
 
 def van_loan(F, G, Q, dt):
@@ -62,19 +65,20 @@ def expm(M):
     return E
 
 
+@njit(cache=True)
 def predict(P, Phi, Qd):
-    """Covariance propagation P <- Phi P Phi^T + Qd."""
-    return Phi @ P @ Phi.T + Qd
-
-
-@dataclass(frozen=True)
-class Update:
-    """Result of one measurement update."""
-    dx: np.ndarray      # state correction
-    P: np.ndarray       # updated covariance
-    nu: np.ndarray      # innovation z - H x
-    S: np.ndarray       # innovation covariance H P H^T + R
-    nis: float          # nu^T S^-1 nu, chi^2 with len(nu) dof when consistent
+    """Covariance propagation P <- Phi P Phi^T + Qd (P and Qd symmetric)."""
+    X = matmul(Phi, P)
+    n = len(P)
+    P_new = np.empty((n, n))
+    # (Phi X^T)_ij = Phi_i . X_j: the upper triangle, mirrored
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for k in range(n):
+                s += Phi[i, k] * X[j, k]
+            P_new[i, j] = P_new[j, i] = s + Qd[i, j]
+    return P_new
 
 
 def innovation(x, P, z, H, R):
@@ -85,15 +89,39 @@ def innovation(x, P, z, H, R):
     return nu, S, nis
 
 
+@njit(cache=True)
 def update(x, P, z, H, R):
-    """Joseph-form update: P = (I - K H) P (I - K H)^T + K R K^T.
+    """Joseph-form update with a measurement z = H x + v, v ~ N(0, R), R diagonal: (x, P).
 
-    Evaluated expanded, P - K H P - (K H P)^T + K S K^T, which is the same expression
-    for any gain K (no optimality assumed) with two fewer n x n products.
+    Independent rows are applied one after the other (sequential processing: the same
+    posterior as all rows at once, without inverting S), so for each row h (variance r)
+    S = h P h^T + r is a scalar and K = P h^T / S. Each row's Joseph form
+    P = (I - K h) P (I - K h)^T + K r K^T is evaluated expanded, P - K hP - (K hP)^T + K S K^T,
+    which is the same expression for any gain K (no optimality assumed).
     """
-    nu, S, nis = innovation(x, P, z, H, R)
-    HP = H @ P
-    K = np.linalg.solve(S, HP).T if len(nu) > 1 else HP.T / S[0, 0]    # K = P H^T S^-1
-    KHP = K @ HP
-    P_new = P - KHP - KHP.T + K @ S @ K.T
-    return Update(K @ nu, 0.5 * (P_new + P_new.T), nu, S, nis)
+    n, m = len(x), len(z)
+    for i in range(m):
+        for j in range(m):
+            if i != j and R[i, j] != 0.0:
+                raise ValueError("kalman.update: R must be diagonal (independent rows)")
+    x = x.copy()
+    P = P.copy()
+    hP = np.empty(n)
+    for i in range(m):
+        h = H[i]
+        hP[:] = 0.0
+        for k in range(n):
+            if h[k] != 0.0:
+                hP += h[k] * P[k]
+        S = R[i, i]
+        nu = z[i]
+        for k in range(n):
+            S += hP[k] * h[k]
+            nu -= h[k] * x[k]
+        K = hP / S
+        x += K * nu
+        for a in range(n):
+            for b in range(a, n):
+                P[a, b] = P[a, b] - K[a] * hP[b] - hP[a] * K[b] + K[a] * S * K[b]
+                P[b, a] = P[a, b]
+    return x, P

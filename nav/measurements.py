@@ -4,6 +4,7 @@ z is always (INS-computed quantity) - (measured quantity), so that z = H x + v w
 estimated-minus-true error state (eq. (29)).
 """
 import numpy as np
+from numba import njit
 
 from . import earth
 from .errormodel import DR, DV, DW, EPS
@@ -26,17 +27,20 @@ def gps(state, fix, n):
     return z, H, R
 
 
+@njit(cache=True)
 def lateral_velocity(v_n, C_nb, sigma, n):
     """Fixed-wing aiding: the body-y velocity is ~0 (no sideslip), 1 row.
 
     v_b_hat = C_bn_hat v_hat = C_bn (I + E)(v + dv) = v_b + C_bn dv - C_bn [v x] eps.
     """
-    C_bn = C_nb.T
-    z = np.array([C_bn[1] @ v_n])
+    # compiled: it runs every epoch, and numpy's per-call overhead was its cost
+    y_n = C_nb[:, 1]                # the body y axis in n: row 1 of C_bn
+    z = np.array((y_n[0] * v_n[0] + y_n[1] * v_n[1] + y_n[2] * v_n[2],))
     H = np.zeros((1, n))
-    H[0, DV] = C_bn[1]
-    H[0, EPS] = -(C_bn @ skew(v_n))[1]
-    return z, H, np.array([[sigma**2]])
+    H[0, DV] = y_n
+    # -(C_bn [v x])[1] = -y_n^T [v x] = (v x y_n)^T
+    H[0, EPS] = np.cross(v_n, y_n)
+    return z, H, np.array(((sigma**2,),))
 
 
 def zero_velocity(v_n, sigma, n):

@@ -25,7 +25,7 @@ import numpy as np
 from numba import njit
 
 from . import earth
-from .rotation import mat_from_quat, quat_from_rotvec, quat_mul
+from .rotation import mat_from_quat
 
 # layout of the compiled kernel's state vector
 LAT, LON, HGT = 0, 1, 2
@@ -87,12 +87,7 @@ class Strapdown:
         C_nb_hat = (I - [eps x]) C_nb, so the corrected attitude is exp([eps x]) C_nb_hat:
         an n-side rotation by eps, q_nb <- q(eps) * q_nb_hat.
         """
-        self.x[POS] -= dr
-        self.x[VEL] -= dv
-        q = quat_mul(quat_from_rotvec(eps), self.x[QUAT])
-        self.x[QUAT] = q / np.linalg.norm(q)
-        self.x[RATE] -= domega
-        self.b -= db
+        _correct(self.x, self.b, dr, dv, eps, domega, db)
 
     def run(self, A, dt):
         """Integrate a block of samples A (n, m) taken every dt (s).
@@ -101,13 +96,41 @@ class Strapdown:
         estimate is constant over a block: it only changes at filter updates.
         """
         A = np.ascontiguousarray(A, dtype=float)
-        # the block's mean body specific force, for re-alignment; without the centripetal
-        # term, which needs the rate being re-aligned (< 0.01 m/s^2 at aircraft rates)
-        self.f_b_mean = (A.mean(0) - self.b) @ self._P_f.T
         f_n = _integrate(self.x, self.b, A, self._P_f, self._P_w, self._K_f, self._K_w,
                          self._quad_w, dt)
         self.t += dt * len(A)
         return f_n
+
+
+@njit(cache=True)
+def _rotvec_quat(tx, ty, tz):
+    """q(theta) = (cos |theta|/2, sin(|theta|/2) theta / |theta|) of a rotation vector."""
+    a2 = tx * tx + ty * ty + tz * tz
+    if a2 < 1e-8:
+        # series to 4th order below 1e-4 rad: truncation < 1e-18
+        s, pw = 0.5 - a2 / 48.0, 1.0 - a2 / 8.0
+    else:
+        ang = math.sqrt(a2)
+        s, pw = math.sin(0.5 * ang) / ang, math.cos(0.5 * ang)
+    return pw, tx * s, ty * s, tz * s
+
+
+@njit(cache=True)
+def _correct(x, b, dr, dv, eps, domega, db):
+    # compiled: it runs every epoch, and on 3-vectors numpy's per-call overhead is its cost
+    x[POS] -= dr
+    x[VEL] -= dv
+    # q_nb <- q(eps) * q_nb, normalised
+    pw, px, py, pz = _rotvec_quat(eps[0], eps[1], eps[2])
+    q = x[QUAT]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    q[0] = pw * qw - px * qx - py * qy - pz * qz
+    q[1] = pw * qx + px * qw + py * qz - pz * qy
+    q[2] = pw * qy - px * qz + py * qw + pz * qx
+    q[3] = pw * qz + px * qy - py * qx + pz * qw
+    q /= math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    x[RATE] -= domega
+    b -= db
 
 
 @njit(cache=True)
@@ -192,14 +215,7 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
         h = h - 0.5 * (vd + vd1) * dt
         vn, ve, vd = vn1, ve1, vd1
         # eq. (7): q_nb <- q(-omega_in dt) q_nb q(theta)
-        a2 = tx * tx + ty * ty + tz * tz
-        if a2 < 1e-8:
-            # series to 4th order below 1e-4 rad: truncation < 1e-18
-            s, pw = 0.5 - a2 / 48.0, 1.0 - a2 / 8.0
-        else:
-            ang = math.sqrt(a2)
-            s, pw = math.sin(0.5 * ang) / ang, math.cos(0.5 * ang)
-        px, py, pz = tx * s, ty * s, tz * s
+        pw, px, py, pz = _rotvec_quat(tx, ty, tz)
         qw, qx, qy, qz = (qw * pw - qx * px - qy * py - qz * pz,
                           qw * px + qx * pw + qy * pz - qz * py,
                           qw * py - qx * pz + qy * pw + qz * px,
@@ -217,4 +233,4 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
     x[6], x[7], x[8], x[9] = qw, qx, qy, qz
     x[10], x[11], x[12] = w0x, w0y, w0z
     n = A.shape[0]
-    return np.array([sfn, sfe, sfd]) / (n * dt)
+    return np.array((sfn, sfe, sfd)) / (n * dt)

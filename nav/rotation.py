@@ -2,12 +2,15 @@
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 
 
+@register_jitable
 def skew(v):
-    """[v x]: the matrix with skew(v) @ u == cross(v, u)."""
-    x, y, z = v
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+    """[v x]: the matrix with skew(v) @ u == cross(v, u); also compiled into numba kernels."""
+    x, y, z = v[0], v[1], v[2]
+    # tuples, not lists: numba builds a nested list on the heap, a tuple in registers
+    return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
 def cross(a, b):
@@ -129,7 +132,7 @@ def quat_from_rotvec(theta):
     """Quaternions (..., 4) of rotation vectors (..., 3); series near zero."""
     theta = np.asarray(theta, dtype=float)
     if theta.ndim == 1:
-        # the filter's feedback case: plain floats beat the array form 5x
+        # one vector: plain floats beat the array form 5x
         x, y, z = theta.tolist()
         a = math.sqrt(x * x + y * y + z * z)
         s = 0.5 - a * a / 48.0 if a < 1e-4 else math.sin(0.5 * a) / a

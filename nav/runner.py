@@ -2,14 +2,16 @@
 
 The same code runs offline (tests, Monte Carlo) and inside the nav process, so a run gives
 bit-identical output either way. Stream order contract: a GPS fix whose t_avail_s <= t_k is
-delivered before IMU sample k (the bench publishes in that order).
+delivered before IMU sample k (the bench publishes in that order). IMU samples come in runs
+of any length (on_imu), so a fix goes between runs; how the samples are cut into runs does
+not change the result.
 """
 from dataclasses import dataclass
 
 import numpy as np
 
 from .earth import gravity_down
-from .filter import INNOVATION_DTYPE, GfIns, ground_start, initial_covariance, nav_dtype
+from .filter import INNOVATION_DTYPE, GfIns, ground_start, initial_covariance
 from .mechanisation import NavState
 
 
@@ -31,7 +33,8 @@ class NavRunner:
         self.cfg, self.array, self.imu_rate_hz, self.start = cfg, array, imu_rate_hz, start
         self.filter = None
         self._first_fix = None
-        self._pending = []          # samples held until the filter can start
+        self._pending = []          # runs of samples held until the filter can start
+        self._n_pending = 0
         self._t0 = None
 
     def on_gps(self, fix):
@@ -43,34 +46,46 @@ class NavRunner:
             self._t0 = float(fix['t_s'])
 
     def on_imu(self, t_s, A):
-        if self.filter is not None:
+        """Consecutive IMU samples: times t_s (k,), outputs A (k, m)."""
+        if self.filter is None:
+            A = self._start(np.asarray(t_s, float), A)
+        if self.filter is not None and len(A):
             self.filter.add_imu(A)
-            return
+
+    def _start(self, t_s, A):
+        """Start the filter if these samples let it; returns the samples it has still to
+        integrate (none while it has not started)."""
         if isinstance(self.start, AirStart):
-            if t_s <= self.start.state.t_s + 1e-9:
-                return              # samples before the handed-over state are history
+            # samples up to the handed-over state are history
+            later = t_s > self.start.state.t_s + 1e-9
+            if not later.any():
+                return A[:0]
             self.filter = GfIns(self.cfg, self.array, self.start.state, self.start.P0,
                                 self.imu_rate_hz, align=False)
-            self.filter.add_imu(A)
-            return
-        if self._first_fix is None or t_s <= self._t0 + 1e-9:
-            return                  # nothing to start from yet: the INS is not running
-        self._pending.append(A)
+            return A[int(np.argmax(later)):]
+        if self._first_fix is None:
+            return A[:0]            # nothing to start from yet: the INS is not running
+        # samples up to the first fix are before the INS starts
         n_block = int(round(self.cfg.epoch_s * self.imu_rate_hz))
-        if len(self._pending) == n_block:
-            state, P0 = ground_start(self.cfg, self.array, self._t0, self._first_fix,
-                                     self._pending, self.start.heading_rad, self.imu_rate_hz)
-            self.filter = GfIns(self.cfg, self.array, state, P0, self.imu_rate_hz)
-            for a in self._pending:
-                self.filter.add_imu(a)
-            self._pending.clear()
+        take = np.flatnonzero(t_s > self._t0 + 1e-9)[:n_block - self._n_pending]
+        self._pending.append(A[take])
+        self._n_pending += len(take)
+        if self._n_pending < n_block:
+            return A[:0]
+        block = np.concatenate(self._pending)
+        state, P0 = ground_start(self.cfg, self.array, self._t0, self._first_fix, block,
+                                 self.start.heading_rad, self.imu_rate_hz)
+        self.filter = GfIns(self.cfg, self.array, state, P0, self.imu_rate_hz)
+        self.filter.add_imu(block)
+        self._pending.clear()
+        return A[take[-1] + 1:]
 
     def results(self):
         """(states, innovations, summary); (None, None, ...) until the filter has started."""
         f = self.filter
         if f is None:
             return None, None, {"started": False}
-        return (np.array(f.states, dtype=nav_dtype(self.array.size)),
+        return (f.states.copy(),
                 np.array(f.innovations, dtype=INNOVATION_DTYPE),
                 {"started": True, **f.summary()})
 
@@ -90,7 +105,6 @@ def warm_up(cfg, array, imu_rate_hz, epochs=3):
     fix = {'t_s': n / imu_rate_hz, 't_avail_s': n / imu_rate_hz, 'lat_rad': lat, 'lon_rad': 0.0,
            'h_m': h, 'v_n': np.zeros(3), 'sigma_lat_rad': 1e-6, 'sigma_lon_rad': 1e-6,
            'sigma_h_m': 10.0, 'sigma_v_mps': 0.1}
-    for k in range(2 * n):
-        if k == n:
-            f.add_gps(fix)
-        f.add_imu(A)
+    f.add_imu(np.tile(A, (n, 1)))
+    f.add_gps(fix)
+    f.add_imu(np.tile(A, (n, 1)))

@@ -127,8 +127,7 @@ def test_alignment_aborts_when_the_aircraft_moves():
     state, P0 = ground_start(cfg, array, 0.0, fix, A[:10], 0.0, 100.0)
     ins = GfIns(cfg, array, state, P0, 100.0)
     with pytest.raises(AlignmentError, match=r"t = 20\.\d+ s.*motion"):
-        for a in A:
-            ins.add_imu(a)
+        ins.add_imu(A)
 
 
 def test_parked_ideal_sensors_stay_at_numerical_level():
@@ -138,8 +137,7 @@ def test_parked_ideal_sensors_stay_at_numerical_level():
     cfg = load_config(grade_name="ideal", alignment_s=60.0)
     state, P0 = ground_start(cfg, array, 0.0, fix, A[:10], 0.0, 100.0)
     ins = GfIns(cfg, array, state, P0, 100.0)
-    for a in A:
-        ins.add_imu(a)
+    ins.add_imu(A)
     s = ins.states[-1]
     e = earth.position_error_ned(s['lat_rad'], s['lon_rad'], s['h_m'], fix['lat_rad'], 0.0, fix['h_m'])
     roll, pitch, heading = euler_from_quat(s['q_nb'])

@@ -1,25 +1,53 @@
 """Generic Kalman algebra: analytic identities and chi^2 consistency on a linear system."""
 import numpy as np
+import pytest
 
 from nav import kalman
+from nav.linalg import matmul
 from nav.stats import chi2_cdf, chi2_ppf
 
 
-def test_update_equals_information_form():
+def test_sequential_update_equals_batch_and_information_forms():
     rng = np.random.default_rng(3)
     n, m = 8, 3
     L = rng.normal(size=(n, n))
     P = L @ L.T + n * np.eye(n)
     H = rng.normal(size=(m, n))
     R = np.diag(rng.uniform(0.5, 2.0, m))
-    u = kalman.update(np.zeros(n), P, rng.normal(size=m), H, R)
+    x0, z = rng.normal(size=n), rng.normal(size=m)
+    x, P_post = kalman.update(x0, P, z, H, R)
+    # all rows at once: K = P H^T S^-1
+    S = H @ P @ H.T + R
+    K = np.linalg.solve(S, H @ P).T
     P_info = np.linalg.inv(np.linalg.inv(P) + H.T @ np.linalg.inv(R) @ H)
-    # two exact expressions of the same posterior: equal to round-off (cond(P) ~ 10)
-    assert np.allclose(u.P, P_info, rtol=1e-10, atol=1e-12)
-    # scalar path (division) against the matrix path
-    u1 = kalman.update(np.zeros(n), P, np.array([0.7]), H[:1], R[:1, :1])
-    K = P @ H[:1].T / (H[:1] @ P @ H[:1].T + R[:1, :1])
-    assert np.allclose(u1.dx, (K * 0.7).ravel(), rtol=1e-12)
+    # exact expressions of the same posterior: equal to round-off (cond(P) ~ 10)
+    assert np.allclose(P_post, P_info, rtol=1e-10, atol=1e-12)
+    assert np.allclose(x, x0 + K @ (z - H @ x0), rtol=1e-10, atol=1e-12)
+    assert np.array_equal(P_post, P_post.T)
+
+
+def test_compiled_products_match_numpy():
+    rng = np.random.default_rng(6)
+    A = rng.normal(size=(18, 18)) * (rng.uniform(size=(18, 18)) < 0.3)   # sparse like F
+    B = rng.normal(size=(18, 12))
+    # the zero-skipping loop is a plain product: equal to BLAS up to summation order
+    assert np.allclose(matmul(A, B), A @ B, rtol=1e-13, atol=1e-13)
+    assert np.allclose(matmul(A, A.T), A @ A.T, rtol=1e-13, atol=1e-13)     # strided operand
+    L = rng.normal(size=(18, 18))
+    P = L @ L.T
+    Qd = np.diag(rng.uniform(size=18))
+    Phi = np.eye(18) + 0.1 * A
+    P1 = kalman.predict(P, Phi, Qd)
+    # the upper triangle, mirrored: exactly symmetric, and the dense product to round-off
+    assert np.array_equal(P1, P1.T)
+    assert np.allclose(P1, Phi @ P @ Phi.T + Qd, rtol=1e-12, atol=1e-12)
+
+
+def test_update_refuses_correlated_noise():
+    # rows are applied one at a time, which is only the batch update for independent rows
+    R = np.array([[1.0, 0.5], [0.5, 1.0]])
+    with pytest.raises(ValueError, match="diagonal"):
+        kalman.update(np.zeros(2), np.eye(2), np.zeros(2), np.eye(2), R)
 
 
 def test_constant_velocity_filter_is_chi2_consistent():
@@ -39,9 +67,8 @@ def test_constant_velocity_filter_is_chi2_consistent():
         x_true = Phi @ x_true + L @ rng.normal(size=2)
         x, P = Phi @ x, kalman.predict(P, Phi, Qd)
         z = H @ x_true + r * rng.normal(size=1)
-        u = kalman.update(x, P, z, H, R)
-        x, P = x + u.dx, u.P
-        nis.append(u.nis)
+        nis.append(kalman.innovation(x, P, z, H, R)[2])
+        x, P = kalman.update(x, P, z, H, R)
     N = len(nis) - 100                                  # after the initial transient
     total = float(np.sum(nis[100:]))
     assert chi2_ppf(0.005, N) < total < chi2_ppf(0.995, N)

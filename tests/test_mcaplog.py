@@ -1,17 +1,24 @@
 """The run log: what the recorder writes is what read_run gives back, exactly; truncated
 and foreign files are read as far as they go or refused clearly."""
+import io
 import json
+import math
+from collections import defaultdict
 
 import numpy as np
 import pytest
 from mcap.reader import make_reader
+from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
 
 from bus_fixtures import bench_payloads, offline, published, short_profile  # noqa: F401
 from test_wire import assert_same_fixes
 from gfbench import control
-from gfbench.mcaplog import LogError, LogWriter, read_run
+from gfbench.mcaplog import LogError, LogWriter, read_run, sigma_enu_m
 from gfbench.recorder import Recording
-from gfbench.wire import Encoder, codec, innovation_records, nav_records, truth_records
+from gfbench.wire import (STREAMS, Encoder, codec, decode, innovation_records, nav_records,
+                          truth_records)
 
 TRUTH_EVERY = 10
 N_GARBAGE = 3
@@ -67,9 +74,15 @@ def bus_traffic(run, res):
 
 
 @pytest.fixture(scope='module')
-def recorded(short_profile, tmp_path_factory):
+def bus(short_profile):
+    """bus_traffic of the short profile's offline run."""
+    return bus_traffic(*offline(short_profile, 1))
+
+
+@pytest.fixture(scope='module')
+def recorded(short_profile, bus, tmp_path_factory):
     run, res = offline(short_profile, 1)
-    traffic, counts = bus_traffic(run, res)
+    traffic, counts = bus
     path = tmp_path_factory.mktemp('log') / 'run.mcap'
     out = LogWriter(path)
     rec = Recording(out, lambda n, t, done: None, lambda text: None)
@@ -172,3 +185,114 @@ def test_nan_in_a_nav_state_reads_back_as_nan(tmp_path, recorded):
     log = read_run(tmp_path / 'nan.mcap')
     # JSON has no NaN: the recorder writes null, the reader restores NaN (inf too)
     assert np.isnan(log.states['lat_rad'][0]) and np.isnan(log.states['sigma_v'][0][1])
+
+
+def messages_of(data):
+    """topic -> [(log_time, publish_time, sequence, data)] and topic -> schema (name,
+    encoding) as mcap's StreamReader reads them, CRCs checked."""
+    schemas, channels, out = {}, {}, defaultdict(list)
+    for rec in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+        if isinstance(rec, Schema):
+            schemas[rec.id] = (rec.name, rec.encoding)
+        elif isinstance(rec, Channel):
+            channels[rec.id] = (rec.topic, schemas[rec.schema_id])
+        elif isinstance(rec, Message):
+            out[channels[rec.channel_id][0]].append((rec.log_time, rec.publish_time,
+                                                     rec.sequence, rec.data))
+    return out, dict(channels.values())
+
+
+def expected_frames_and_fixes(traffic, start):
+    """What the recorder logs of the traffic's frames, written out one frame at a time as
+    the mcap-library recorder did: each frame's json_rows dict through control.encode at
+    its sim time (ns) with its seq (the counted header seq of HIL messages), and the
+    LocationFix of each truth record, GPS fix and nav state with its sigma."""
+    out, header_seq, states = defaultdict(list), defaultdict(int), {}
+    g = start['gps']
+
+    def fix(t, lat, lon, h, sigma=None):
+        t_ns = int(round(t * 1e9))
+        cov = [0.0] * 9
+        if sigma is not None:
+            cov[0], cov[4], cov[8] = (float(x) ** 2 for x in sigma)
+        return t_ns, t_ns, 0, control.encode({
+            'timestamp': {'sec': t_ns // 10**9, 'nsec': t_ns % 10**9}, 'frame_id': 'wgs84',
+            'latitude': math.degrees(lat), 'longitude': math.degrees(lon), 'altitude': float(h),
+            'position_covariance': cov, 'position_covariance_type': 0 if sigma is None else 2})
+
+    for topic, payload in traffic:
+        if topic not in STREAMS:
+            continue
+        records, _, _ = decode(payload, topic)
+        c = codec(topic)
+        for rec, row in zip(records, c.json_rows(records)):
+            t = float(rec['t_s']) if 't_s' in c.fieldnames else rec['time_usec'] * 1e-6
+            if 'seq' in c.fieldnames:
+                seq = int(rec['seq'])
+            else:
+                seq, header_seq[topic] = header_seq[topic], header_seq[topic] + 1
+            out[topic].append((int(round(t * 1e9)),) * 2 + (seq, control.encode(row)))
+            if topic == 'truth':
+                out['truth/fix'].append(fix(t, rec['lat_rad'], rec['lon_rad'], rec['h_m']))
+            elif topic == 'gps':
+                lat, lon = math.radians(rec['lat'] / 1e7), math.radians(rec['lon'] / 1e7)
+                h = rec['alt'] / 1e3
+                out['gps/fix'].append(fix(t, lat, lon, h, sigma_enu_m(
+                    lat, h, g['sigma_lat_rad'], g['sigma_lon_rad'], g['sigma_h_m'])))
+            elif topic == 'nav/state':
+                states[int(rec['seq'])] = rec
+            elif topic == 'nav/sigma':
+                s = states.pop(int(rec['seq']))
+                out['nav/fix'].append(fix(t, s['lat_rad'], s['lon_rad'], s['h_m'], sigma_enu_m(
+                    float(s['lat_rad']), float(s['h_m']), *rec['sigma_r'].tolist())))
+    return out
+
+
+def test_every_frame_is_logged_as_its_json(recorded, bus):
+    traffic, _ = bus
+    got, schemas = messages_of(recorded[0].read_bytes())
+    start = control.decode(traffic[0][1])
+    want = expected_frames_and_fixes(traffic, start)
+    # byte for byte, with its times and sequence number, in the order received
+    for topic, messages in want.items():
+        assert got[topic] == messages, topic
+    assert schemas['imu'] == ('mavlink.GF_IMU', 'jsonschema')
+    assert schemas['nav/fix'] == ('foxglove.LocationFix', 'jsonschema')
+    # and the documents: the start first, at its sim time
+    assert got['control'][0][3] == control.encode(start) and got['control'][0][0] == 0
+
+
+@pytest.mark.parametrize('compression', [CompressionType.LZ4, CompressionType.NONE])
+def test_a_log_rewritten_by_the_mcap_library_reads_the_same(recorded, tmp_path, compression):
+    """As `mcap compress`/`mcap convert` would leave it: other chunking, other compression,
+    Channel records inside chunks."""
+    path = recorded[0]
+    again = tmp_path / 'again.mcap'
+    with open(path, 'rb') as f, open(again, 'wb') as out:
+        w = Writer(out, chunk_size=1 << 16, compression=compression)
+        w.start(library='rewritten')
+        ids = {}
+        for rec in StreamReader(f).records:
+            if isinstance(rec, Schema) and rec.id not in ids:
+                ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif isinstance(rec, Channel) and ('c', rec.id) not in ids:
+                ids['c', rec.id] = w.register_channel(rec.topic, rec.message_encoding,
+                                                      ids[rec.schema_id])
+            elif isinstance(rec, Message):
+                w.add_message(ids['c', rec.channel_id], rec.log_time, rec.data,
+                              rec.publish_time, rec.sequence)
+        w.finish()
+    a, b = read_run(path), read_run(again)
+    assert not b.truncated and b.problems == ()
+    for name in ('truth', 'gps', 'states', 'innovations'):
+        assert getattr(a, name).tobytes() == getattr(b, name).tobytes(), name
+    assert (a.imu_count, a.messages, a.meta, a.nav_summary) == \
+        (b.imu_count, b.messages, b.meta, b.nav_summary)
+
+
+def test_a_log_in_an_unsupported_compression_is_refused_naming_it(recorded, tmp_path):
+    data = recorded[0].read_bytes().replace(b'\x04\x00\x00\x00zstd', b'\x04\x00\x00\x00bz2!')
+    odd = tmp_path / 'odd.mcap'
+    odd.write_bytes(data)
+    with pytest.raises(LogError, match=r"odd.mcap: cannot read its chunks compressed with 'bz2!'"):
+        read_run(odd)

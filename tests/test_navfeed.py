@@ -8,8 +8,11 @@ import numpy as np
 from bus_fixtures import (air_profile, bench_payloads, offline, published,  # noqa: F401
                           short_profile)
 from gfbench import control
+from gfbench.integrity import SeqTracker
 from gfbench.navproc import NavFeed
-from gfbench.wire import decode, innovations_from, nav_from
+from gfbench.pipeline import nav_config, stream
+from gfbench.wire import Encoder, decode, innovations_from, nav_from
+from nav.runner import NavRunner
 
 RNG = np.random.default_rng(7)
 BATCH = 10                          # IMU samples per bus sample (the bench's default)
@@ -98,3 +101,56 @@ def test_a_lost_fix_does_not_stall_the_nav(short_profile):
     t_lost = float(run.gps['t_avail_s'][50])
     before = states['t_s'] < t_lost
     assert states[before].tobytes() == res.states[res.states['t_s'] < t_lost].tobytes()
+
+
+def test_runs_of_any_length_give_the_offline_result(short_profile):
+    """The runner takes IMU samples in runs; where the runs are cut (a sample at a time, a
+    partial epoch, several epochs) must not change a bit, or bus and offline would differ."""
+    run, res = offline(short_profile, 1)
+    cfg = nav_config(short_profile)
+    runner = NavRunner(cfg, run.array, short_profile.imu.rate_hz, run.start)
+    rng = np.random.default_rng(11)
+    for item in stream(run):
+        if item[0] == 'gps':
+            runner.on_gps(item[1])
+            continue
+        _, t_s, A = item
+        cuts = np.cumsum(rng.integers(1, 37, len(t_s)))
+        for k0, k1 in zip(np.r_[0, cuts], cuts):
+            if k0 < len(t_s):
+                runner.on_imu(t_s[k0:k1], A[k0:k1])
+    states, innovations, _ = runner.results()
+    assert states.tobytes() == res.states.tobytes()
+    assert innovations.tobytes() == res.innovations.tobytes()
+
+
+def test_a_run_of_sequence_numbers_is_tracked_as_one_at_a_time():
+    # reorderings, gaps and repeats, in bus samples of random sizes: the batch check must
+    # flag the same samples late and count the same as observe() on each
+    rng = np.random.default_rng(5)
+    seqs = np.arange(2000)
+    for i in rng.integers(0, 1990, 60):
+        seqs[i], seqs[i + rng.integers(1, 10)] = seqs[i + rng.integers(1, 10)], seqs[i]
+    seqs = np.delete(seqs, rng.integers(0, 2000, 30))
+    one, batch = SeqTracker(), SeqTracker()
+    late_one = [one.observe(int(q))[1] for q in seqs]
+    cuts = np.r_[0, np.cumsum(rng.integers(1, 60, len(seqs)))]
+    late_batch = np.concatenate([batch.observe_run(seqs[a:b]) for a, b in zip(cuts, cuts[1:])])
+    assert late_batch.tolist() == late_one and any(late_one)
+    assert (batch.next, batch.received, batch.reordered, batch.missing) == \
+           (one.next, one.received, one.reordered, one.missing)
+
+
+def test_imu_frames_for_another_array_are_counted_malformed(short_profile):
+    """A GF_IMU whose sensor count is not the run's array cannot be integrated: it is
+    counted and skipped like a frame that does not parse, and the nav carries on."""
+    run, _ = offline(short_profile, 1)
+    payloads, end = nav_payloads(run)
+    i = [k for k, (name, _) in enumerate(payloads) if name == 'imu'][100]
+    records = decode(payloads[i][1], 'imu')[0].copy()
+    records['count'] = 5
+    payloads[i] = ('imu', Encoder('imu').frames(records))
+    _, _, doc = feed(payloads, end)
+    assert doc['bus']['malformed']['unexpected'] == len(records) == BATCH
+    assert doc['bus']['streams']['imu']['lost'] == BATCH
+    assert doc['consumed'] == len(run.imu) - BATCH
