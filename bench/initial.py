@@ -7,10 +7,8 @@ one documented place where truth reaches the filter.
 """
 import numpy as np
 
-from nav.filter import initial_covariance
-from nav.mechanisation import NavState
 from nav.rotation import mat_from_quat, quat_from_mat, skew
-from nav.runner import AirStart
+from nav.states import AirStart, NavState, initial_covariance
 
 
 def air_start(cfg, array, truth0, lumped_bias0, fix0, rng):

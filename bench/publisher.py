@@ -14,18 +14,18 @@ join before anything is sent, and ack their progress (gfbench.flow): the bench w
 them, and for every consumer to have all of the run before it leaves.
 """
 import argparse
-import sys
 from itertools import chain
 from dataclasses import dataclass
 
 import numpy as np
 
 from bench.profile import GRADES, load_profile
+from bench.truth import CHUNK_SAMPLES
 from gfbench import control, flow
 from gfbench.bus import declare_publisher
 from gfbench.env import env
 from gfbench.pipeline import SensorStream, gps_before, nav_config
-from gfbench.proc import add_process_arguments, run_process, stderr_log, module_main
+from gfbench.proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
 from gfbench.realtime import Pacer
 from gfbench.wire import Encoder, gps_records, hil_records, imu_records, truth_records
 from nav.config import MODES
@@ -37,6 +37,9 @@ DEFAULT_TRUTH_RATE_HZ = 10.0    # the nav's output rate: every nav state has its
 # subscriber tens of microseconds, whatever its size; fewer, larger ones are what keeps
 # `fly` near JSBSim's own speed (make bench).
 BATCH_TRUTH_INTERVALS = 5
+# How far the bench flies before its consumers are here (then it waits): enough for their
+# start-up (~1 s, ~30,000 samples at JSBSim's pace), bounded in memory (~10 MB).
+FLY_AHEAD_SAMPLES = 30_000
 
 
 @dataclass(frozen=True)
@@ -89,13 +92,21 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
     batch = batch_size(opts, every)
     cfg = nav_config(profile, opts.grade, opts.mode)
     sensors = SensorStream(profile, opts.seed, opts.grade, cfg)
-    chunks = iter(sensors)
-    first = next(chunks)                # an air start is known from the first piece on
     out = _Streams(session, keys)
     control_pub = declare_publisher(session, keys.control)
     credits = flow.Credits(session, keys, opts.consumers, opts.window)
     token = session.liveliness().declare_token(keys.alive('bench'))
+    chunks = iter(sensors)
     try:
+        # fly on while the consumers start up (their imports take as long as JSBSim's first
+        # pieces); nothing goes out before they are here. An air start is known from the
+        # first piece on.
+        flown = [next(chunks)]
+        while not credits.consumers_here() and len(flown) * CHUNK_SAMPLES < FLY_AHEAD_SAMPLES:
+            chunk = next(chunks, None)
+            if chunk is None:
+                break
+            flown.append(chunk)
         credits.wait_for_consumers(log=log)
         doc = control.start_document(keys.run_id, sensors, cfg.mode, every, opts.window,
                                      opts.consumers)
@@ -104,7 +115,7 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
             doc['realtime'] = pacer.document()
         control_pub.put(control.encode(doc))
         t_end = None
-        for name, records, due_s in bus_batches(chain([first], chunks), every, batch,
+        for name, records, due_s in bus_batches(chain(flown, chunks), every, batch,
                                                 paced=pacer is not None):
             if name == 'imu':
                 credits.wait(int(records['seq'][-1]))
@@ -200,4 +211,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    exit_now(main())

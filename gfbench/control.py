@@ -23,8 +23,7 @@ import numpy as np
 import orjson
 
 from bench.profile import parse_profile
-from nav.mechanisation import NavState
-from nav.runner import AirStart, GroundStart
+from nav.states import AirStart, GroundStart, NavState
 
 from .wire import GpsContext
 

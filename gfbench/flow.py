@@ -70,6 +70,11 @@ class Presence:
                     log = None
                 self._cond.wait()
 
+    def here(self, roles):
+        """Whether every role is present (without waiting)."""
+        with self._cond:
+            return self.present.issuperset(roles)
+
     def check(self, roles):
         """Raise PeerLost if any of roles has left."""
         gone = sorted(self.left & set(roles))
@@ -111,6 +116,9 @@ class Credits:
     def _wake(self):
         with self._cond:
             self._cond.notify_all()
+
+    def consumers_here(self):
+        return self.presence.here(self.consumers)
 
     def wait_for_consumers(self, log=None):
         self.presence.wait_for(self.consumers, log)

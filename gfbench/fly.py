@@ -43,7 +43,7 @@ from .realtime import summary_line
 PROCESS_MODULES = {'nav': 'gfbench.navproc', 'record': 'gfbench.recorder',
                    'bench': 'bench.publisher'}
 ROLES = ('nav', 'record', 'bench')      # start order: consumers first, they must be ready
-POLL_S = 0.1
+POLL_S = 0.02          # supervision: how soon a child's exit is seen
 LEFT_GRACE_S = 2.0      # a process whose token is gone may take this long to exit by itself
 STOP_GRACE_S = 10.0     # after SIGTERM, before SIGKILL (the recorder finishes its file)
 TAIL_LINES = 20

@@ -28,7 +28,7 @@ import numpy as np
 import orjson
 
 from nav.earth import radii
-from nav.filter import nav_dtype
+from nav.states import nav_dtype
 
 from . import control
 from .mcapfile import MAGIC, McapWriter, UnsupportedCompression, read_messages
@@ -207,9 +207,7 @@ def _schema_of(cls):
 
 def sigma_enu_m(lat_rad, h_m, sigma_lat_rad, sigma_lon_rad, sigma_h_m):
     """East, north, up 1-sigma (m) of a position sigma in (rad, rad, m)."""
-    # radii's Python body: numba's compiled one costs the recorder ~0.25 s to load for what
-    # is a display sigma
-    R_N, R_M = radii.py_func(lat_rad)
+    R_N, R_M = radii(lat_rad)
     return (sigma_lon_rad * (R_N + h_m) * math.cos(lat_rad), sigma_lat_rad * (R_M + h_m),
             sigma_h_m)
 

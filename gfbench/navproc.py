@@ -17,13 +17,14 @@ integrates in sample order). The samples of a batch are checked at once and go t
 in runs (each piece that needs the same fixes), not one by one. NavFeed is that logic alone,
 with no bus: tests drive it with payloads in any order.
 """
-import sys
 from collections import deque
 
 import numpy as np
 
 from bench.sensors import imu_array
-from nav.filter import INNOVATION_DTYPE
+from nav.states import INNOVATION_DTYPE
+from nav.accel_array import cube
+from nav.config import load_config
 from nav.runner import NavRunner, warm_up
 
 from . import control
@@ -31,13 +32,14 @@ from .bus import Inbox, declare_publisher
 from .flow import Acker, Presence
 from .integrity import BusHealth
 from .pipeline import nav_config
-from .proc import add_process_arguments, run_process, stderr_log, module_main
+from .proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
 from .realtime import Deadlines, summary_line
 from .wire import Encoder, MalformedFrame, decode, gps_from, innovation_records, nav_records
 
 ROLE = 'nav'
 NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
 QUIET_S = 1.0       # after the bench's end document: how long to wait for stragglers
+WARM_UP_CUBE_M, WARM_UP_RATE_HZ = 0.1, 100.0   # any array and rate: kernels are typed, not sized
 STALL_S = 2.0       # nothing arriving while samples are held: their missing fix is lost
 
 
@@ -92,9 +94,6 @@ class NavFeed:
         self.runner = NavRunner(cfg, array, profile.imu.rate_hz, start.nav_start)
         self.gps_context = start.gps_context
         if d.get('realtime'):
-            # first use costs ~0.4 s (numba's cache, numpy): pay it in the start document's
-            # lead time, not on the first samples' deadlines
-            warm_up(cfg, array, profile.imu.rate_hz)
             self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
         self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {d['grade']} "
                  f"sensors, {cfg.mode} filter, {d['imu_samples']} IMU samples")
@@ -241,6 +240,9 @@ class NavNode:
 
     def run(self):
         """Process one run from its start document to its end; returns the nav end document."""
+        # numba's cached kernels take ~0.25 s to load on first use: load them while the bench
+        # starts up (samples queue meanwhile), not on the run's first samples or deadlines
+        warm_up(load_config(), cube(WARM_UP_CUBE_M), WARM_UP_RATE_HZ)
         feed = NavFeed(self._publish, self._acker.progress, self.log)
         names, idle = self._names, 0.0
         while not feed.done():
@@ -285,4 +287,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    exit_now(main())

@@ -11,7 +11,7 @@ from bench.initial import air_start
 from bench.sensors import GpsModel, GpsReceiver, ImuModel, imu_array
 from bench.truth import CHUNK_SAMPLES, fly, fly_chunks, n_samples
 from nav.config import load_config
-from nav.runner import GroundStart, NavRunner
+from nav.states import GroundStart
 from nav.sensor_spec import grade as sensor_grade
 
 
@@ -191,6 +191,9 @@ def stream(run):
 
 def navigate(run, cfg):
     """Run the GF-INS over a SensorRun, offline."""
+    # imported here: the bench process uses this module for its sensors and never loads
+    # the filter's compiled kernels (numba, ~0.2 s)
+    from nav.runner import NavRunner
     runner = NavRunner(cfg, run.array, run.profile.imu.rate_hz, run.start)
     for item in stream(run):
         if item[0] == 'imu':

@@ -86,6 +86,18 @@ def _report(session, keys, role, message, log):
         log(f"(could not publish the error document: {e})")
 
 
+def exit_now(status):
+    """End a process shell whose work is done (files closed, sessions closed) without the
+    interpreter's teardown: unloading numba's and zenoh's native state took 0.1-0.2 s per
+    process, time a run's end waits for. A profiler or tracer (coverage) that is watching
+    gets the normal exit, which writes its results."""
+    if sys.getprofile() is not None or sys.gettrace() is not None:
+        sys.exit(status)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
 def module_main(prog, doc, add_arguments, run, argv=None):
     """The `main()` of a process module (`python -m ...` as fly starts its children)."""
     p = argparse.ArgumentParser(prog=prog, description=doc)

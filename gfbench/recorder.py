@@ -9,7 +9,6 @@ ended or left, and what they said they published has arrived (or nothing more ca
 QUIET_S). SIGINT/SIGTERM finish the file early.
 """
 import signal
-import sys
 import threading
 from pathlib import Path
 
@@ -21,7 +20,7 @@ from .env import env
 from .flow import Acker, Presence, parse_ack
 from .integrity import BusHealth
 from .mcaplog import LogWriter, sigma_enu_m
-from .proc import add_process_arguments, run_process, stderr_log, module_main
+from .proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
 from .wire import STREAMS, MalformedFrame, codec, decode
 
 ROLE = 'record'
@@ -69,8 +68,7 @@ class Recording:
         c = codec(topic)
         if 'seq' in c.fieldnames:
             seqs = records['seq'].tolist()
-            for seq in seqs:
-                self.health.observe(topic, seq)
+            self.health.observe_run(topic, records['seq'])
         else:                       # HIL messages: the stream's MAVLink header seq
             seqs = [self.health.observe(topic, s, bits=8)[0] for s in header_seqs]
         t_s = (records['t_s'] if 't_s' in c.fieldnames else records['time_usec'] * 1e-6).tolist()
@@ -244,4 +242,4 @@ def main(argv=None):
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    exit_now(main())

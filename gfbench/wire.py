@@ -28,7 +28,7 @@ import numpy as np
 
 from bench.sensors import GPS_DTYPE
 from bench.truth import TRUTH_DTYPE
-from nav.filter import INNOVATION_DTYPE, nav_dtype
+from nav.states import INNOVATION_DTYPE, nav_dtype
 from nav.sensor_spec import G0
 
 from .mavcodec import MalformedFrame, MessageCodec, split_frames

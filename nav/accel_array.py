@@ -12,9 +12,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from numba.extending import register_jitable
 
-from .linalg import matmul
 
 SQRT2 = np.sqrt(2.0)
 
@@ -102,16 +100,6 @@ class AccelArray:
         """(f_b, omega_dot) from outputs A (..., m) and the rate omega (..., 3)."""
         m = monomials(omega)
         return A @ self.P_f.T + m @ self.K_f.T, A @ self.P_w.T + m @ self.K_w.T
-
-
-@register_jitable
-def quad_jacobian(K, w):
-    """Jacobian of K @ m(w) with respect to w (3, 3): for K_f, the paper's L * Omega of
-    eq. (22), (24) for the cube. Also compiled into numba kernels (nav.errormodel)."""
-    wx, wy, wz = w[0], w[1], w[2]
-    dm = np.array(((2 * wx, 0.0, 0.0), (0.0, 2 * wy, 0.0), (0.0, 0.0, 2 * wz),
-                   (0.0, wz, wy), (wz, 0.0, wx), (wy, wx, 0.0)))
-    return matmul(K, dm)
 
 
 # The paper's cube (Fig. 1, eq. (3)-(4)): one sensor at the centre of each face of a cube of

@@ -1,8 +1,9 @@
-"""WGS-84 Earth model: radii of curvature, normal gravity, Earth and transport rates."""
+"""WGS-84 Earth model: radii of curvature, normal gravity, Earth and transport rates.
+
+Plain Python (the compiled kernels use nav.jit's compiled copies of radii and gravity)."""
 import math
 
 import numpy as np
-from numba import njit
 
 A = 6378137.0                   # semi-major axis a (m)
 F_FLAT = 1 / 298.257223563      # flattening f
@@ -15,7 +16,6 @@ K_SOMIGLIANA = 0.00193185265241
 M_GRAV = OMEGA_E**2 * A**2 * B / GM
 
 
-@njit(cache=True)
 def radii(lat):
     """(R_N, R_M): transverse and meridian radii of curvature (m), eq. (12)-(13)."""
     s2 = math.sin(lat) ** 2
@@ -27,7 +27,6 @@ def radii(lat):
     return R_N, R_M
 
 
-@njit(cache=True)
 def gravity_down(lat, h):
     """Normal gravity magnitude (m/s^2) along n-frame down: Somigliana + height terms."""
     s2 = math.sin(lat) ** 2
@@ -35,7 +34,6 @@ def gravity_down(lat, h):
     return g0 * (1 - 2 / A * (1 + F_FLAT + M_GRAV - 2 * F_FLAT * s2) * h + 3 / A**2 * h * h)
 
 
-@njit(cache=True)
 def dgravity_down(lat, h):
     """(d g / d lat, d g / d h) of gravity_down, for the error model's F_vr."""
     s = math.sin(lat)

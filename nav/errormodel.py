@@ -10,23 +10,20 @@ import math
 
 import numpy as np
 from numba import njit
-from numba.extending import register_jitable
 
-from . import earth
-from .accel_array import quad_jacobian
-from .linalg import matmul
-from .rotation import skew
-
-DR = slice(0, 3)
-DV = slice(3, 6)
-EPS = slice(6, 9)
-DW = slice(9, 12)
-DB = slice(12, None)      # one lumped bias per accelerometer: 6 for the cube -> 18 states
+from . import earth, jit
+from .jit import matmul
+from .states import DB, DR, DV, DW, EPS
 
 
-@register_jitable
-def n_states(n_sensors):
-    return 12 + n_sensors
+@njit(cache=True)
+def quad_jacobian(K, w):
+    """Jacobian of K @ m(w) with respect to w (3, 3): for K_f, the paper's L * Omega of
+    eq. (22), (24) for the cube."""
+    wx, wy, wz = w[0], w[1], w[2]
+    dm = np.array(((2 * wx, 0.0, 0.0), (0.0, 2 * wy, 0.0), (0.0, 0.0, 2 * wz),
+                   (0.0, wz, wy), (wz, 0.0, wx), (wy, wx, 0.0)))
+    return matmul(K, dm)
 
 
 def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
@@ -40,9 +37,9 @@ def system_matrix(array, lat, h, v_n, C_nb, f_n, omega_ib_b):
 def _system_matrix(P_f, P_w, K_f, K_w, lat, h, v_n, C_nb, f_n, omega_ib_b):
     # compiled: F runs every filter epoch, and in numpy per-call overhead on its 3 x 3
     # blocks, not arithmetic, was its cost; the accelerometer array comes as its matrices
-    n = n_states(P_f.shape[1])
+    n = jit.n_states(P_f.shape[1])
     F = np.zeros((n, n))
-    R_N, R_M = earth.radii(lat)
+    R_N, R_M = jit.radii(lat)
     rn, rm = R_N + h, R_M + h
     s, c = math.sin(lat), math.cos(lat)
     t = s / c
@@ -60,7 +57,7 @@ def _system_matrix(P_f, P_w, K_f, K_w, lat, h, v_n, C_nb, f_n, omega_ib_b):
                         (vn * dRM / rm**2, 0.0, vn / rm**2),
                         (-ve / (c * c * rn) + ve * t * dRN / rn**2, 0.0, ve * t / rn**2)))
     dwen_dv = np.array(((0.0, 1 / rn, 0.0), (-1 / rm, 0.0, 0.0), (0.0, -t / rn, 0.0)))
-    V = skew(v_n)
+    V = jit.skew(v_n)
     # eq. (9)-(11): F_rr, F_rv (lat' = vN/(R_M+h), lon' = vE/((R_N+h) cos lat), h' = -vD)
     F[DR, DR] = np.array(((-vn * dRM / rm**2, 0.0, -vn / rm**2),
                           (ve * t / (rn * c) - ve * dRN / (rn**2 * c), 0.0, -ve / (rn**2 * c)),
@@ -68,12 +65,12 @@ def _system_matrix(P_f, P_w, K_f, K_w, lat, h, v_n, C_nb, f_n, omega_ib_b):
     F[DR, DV] = np.diag(np.array((1 / rm, 1 / (rn * c), -1.0)))
     # eq. (14)-(16): F_vr, F_vv from v' = C f - (2 w_ie + w_en) x v + g
     F[DV, DR] = matmul(V, 2 * dwie_dr + dwen_dr)
-    dg_dlat, dg_dh = earth.dgravity_down(lat, h)
+    dg_dlat, dg_dh = jit.dgravity_down(lat, h)
     F[DV, DR][2, 0] += dg_dlat          # g is along down: the (vD; lat, h) entries
     F[DV, DR][2, 2] += dg_dh
-    F[DV, DV] = matmul(V, dwen_dv) - skew((2 * w_ie[0] + w_en[0], w_en[1], 2 * w_ie[2] + w_en[2]))
+    F[DV, DV] = matmul(V, dwen_dv) - jit.skew((2 * w_ie[0] + w_en[0], w_en[1], 2 * w_ie[2] + w_en[2]))
     # eq. (14), (17): f^n x E^n
-    F[DV, EPS] = skew(f_n)
+    F[DV, EPS] = jit.skew(f_n)
     # eq. (22), (24): C L Omega, generalised to any array as C d(K_f m(w))/dw
     F[DV, DW] = matmul(C_nb, quad_jacobian(K_f, omega_ib_b))
     # eq. (22)-(23): -C P_f (the cube: -C J2 / (2 sqrt 2))
@@ -81,7 +78,7 @@ def _system_matrix(P_f, P_w, K_f, K_w, lat, h, v_n, C_nb, f_n, omega_ib_b):
     # eq. (18)-(20): F_er, F_ev, -(w_in x), -C
     F[EPS, DR] = dwie_dr + dwen_dr
     F[EPS, DV] = dwen_dv
-    F[EPS, EPS] = -skew((w_ie[0] + w_en[0], w_en[1], w_ie[2] + w_en[2]))
+    F[EPS, EPS] = -jit.skew((w_ie[0] + w_en[0], w_en[1], w_ie[2] + w_en[2]))
     F[EPS, DW] = -C_nb
     # eq. (21): -P_w (the cube: -J1 / (2 sqrt 2 L)); general arrays add the centripetal leak
     F[DW, DW] = quad_jacobian(K_w, omega_ib_b)
@@ -98,7 +95,7 @@ def noise_matrix(array, C_nb):
 @njit(cache=True)
 def _noise_matrix(P_f, P_w, C_nb):
     m = P_f.shape[1]
-    G = np.zeros((n_states(m), 2 * m))
+    G = np.zeros((jit.n_states(m), 2 * m))
     G[DV, :m] = matmul(C_nb, P_f)
     G[DW, :m] = P_w
     G[DB, m:] = np.eye(m)

@@ -14,34 +14,16 @@ import numpy as np
 from numba import njit
 
 from . import earth, kalman, measurements, realign
-from .errormodel import DB, DR, DV, DW, EPS, n_states, noise_matrix, noise_psd, system_matrix
-from .mechanisation import HGT, LAT, LON, POS, QUAT, RATE, VEL, NavState, Strapdown
+from .errormodel import noise_matrix, noise_psd, system_matrix
+from .mechanisation import HGT, LAT, LON, POS, QUAT, RATE, VEL, Strapdown
 from .rotation import mat_from_euler, quat_from_mat
+from .states import (DB, DR, DV, DW, EPS, INNOVATION_DTYPE, NavState, initial_covariance,
+                     n_states, nav_dtype)
 from .stats import chi2_ppf
 
 
 class AlignmentError(RuntimeError):
     """The declared parked alignment saw the aircraft move."""
-
-
-def nav_dtype(n_sensors):
-    """Nav state record: the solution, its 1-sigma per state, and the filter's flags."""
-    m = n_sensors
-    return np.dtype([
-        ('t_s', 'f8'), ('lat_rad', 'f8'), ('lon_rad', 'f8'), ('h_m', 'f8'), ('v_n', 'f8', (3,)),
-        ('q_nb', 'f8', (4,)), ('omega_ib_b', 'f8', (3,)), ('bias', 'f8', (m,)),
-        ('sigma_r', 'f8', (3,)),       # lat (rad), lon (rad), h (m)
-        ('sigma_v', 'f8', (3,)), ('sigma_eps', 'f8', (3,)), ('sigma_omega', 'f8', (3,)),
-        ('sigma_bias', 'f8', (m,)), ('aligning', '?'),
-    ])
-
-
-INNOVATION_DTYPE = np.dtype([
-    ('t_s', 'f8'),                  # fix time of validity
-    ('nu', 'f8', (6,)),             # z - H x: lat (rad), lon (rad), h (m), vN, vE, vD (m/s)
-    ('S', 'f8', (6, 6)),            # innovation covariance
-    ('nis', 'f8'), ('accepted', '?'),
-])
 
 
 class GfIns:
@@ -314,14 +296,3 @@ def ground_start(cfg, array, t0, first_fix, block, heading_rad, imu_rate_hz):
     return state, initial_covariance(array, sig_r, cfg.sigma_velocity_mps, cfg.sigma_tilt_rad,
                                      cfg.sigma_heading_rad, cfg.sigma_rate_radps,
                                      cfg.initial_bias_sigma)
-
-
-def initial_covariance(array, sigma_r, sigma_v, sigma_tilt, sigma_heading, sigma_rate, sigma_bias):
-    """Diagonal P0 from 1-sigma values; attitude as tilt (N, E) and heading (D) in n."""
-    sig = np.zeros(n_states(array.size))
-    sig[DR] = sigma_r
-    sig[DV] = sigma_v
-    sig[EPS] = [sigma_tilt, sigma_tilt, sigma_heading]
-    sig[DW] = sigma_rate
-    sig[DB] = sigma_bias
-    return np.diag(sig**2)

@@ -11,7 +11,7 @@ tens of states numpy's per-call overhead, not arithmetic, was their cost.
 import numpy as np
 from numba import njit
 
-from .linalg import matmul
+from .jit import matmul
 
 
 @njit(cache=True)

@@ -7,7 +7,7 @@ import numpy as np
 from numba import njit
 
 from . import earth
-from .errormodel import DR, DV, DW, EPS
+from .states import DR, DV, DW, EPS
 from .rotation import skew
 
 

@@ -19,13 +19,13 @@ The block loop is compiled with numba: per-sample Python on 3-vectors costs ~20 
 alone would cap the filter below its 30,000 steps/s goal; compiled it is ~0.3 us.
 """
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
-from . import earth
+from . import earth, jit
 from .rotation import mat_from_quat
+from .states import NavState
 
 # layout of the compiled kernel's state vector
 LAT, LON, HGT = 0, 1, 2
@@ -33,19 +33,6 @@ POS = slice(0, 3)
 VEL = slice(3, 6)
 QUAT = slice(6, 10)
 RATE = slice(10, 13)
-
-
-@dataclass
-class NavState:
-    """The INS solution; the nav conventions apply (SI, geodetic, NED, q_nb)."""
-    t_s: float
-    lat: float
-    lon: float
-    h: float
-    v_n: np.ndarray
-    q_nb: np.ndarray
-    omega_ib_b: np.ndarray
-    b: np.ndarray            # estimated accelerometer biases (m/s^2), one per sensor
 
 
 class Strapdown:
@@ -149,8 +136,8 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
     m = A.shape[1]
     sfn = sfe = sfd = 0.0
     # gravity to first order in height over the block (a block climbs < 2 m)
-    g0 = earth.gravity_down(lat, h)
-    dg_dh = earth.dgravity_down(lat, h)[1]
+    g0 = jit.gravity_down(lat, h)
+    dg_dh = jit.dgravity_down(lat, h)[1]
     h0 = h
     for k in range(A.shape[0]):
         # eq. (1), (21)-(23): angular acceleration from the bias-compensated outputs

@@ -2,12 +2,10 @@
 import math
 
 import numpy as np
-from numba.extending import register_jitable
 
 
-@register_jitable
 def skew(v):
-    """[v x]: the matrix with skew(v) @ u == cross(v, u); also compiled into numba kernels."""
+    """[v x]: the matrix with skew(v) @ u == cross(v, u); nav.jit compiles it for the kernels."""
     x, y, z = v[0], v[1], v[2]
     # tuples, not lists: numba builds a nested list on the heap, a tuple in registers
     return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))

@@ -6,26 +6,11 @@ delivered before IMU sample k (the bench publishes in that order). IMU samples c
 of any length (on_imu), so a fix goes between runs; how the samples are cut into runs does
 not change the result.
 """
-from dataclasses import dataclass
-
 import numpy as np
 
 from .earth import gravity_down
-from .filter import INNOVATION_DTYPE, GfIns, ground_start, initial_covariance
-from .mechanisation import NavState
-
-
-@dataclass(frozen=True)
-class GroundStart:
-    """Power-up parked: align for cfg.alignment_s; heading as configured (rad)."""
-    heading_rad: float
-
-
-@dataclass(frozen=True)
-class AirStart:
-    """Initial state and covariance handed over by the host (a documented IC path)."""
-    state: NavState
-    P0: np.ndarray
+from .filter import GfIns, ground_start
+from .states import INNOVATION_DTYPE, AirStart, NavState, initial_covariance
 
 
 class NavRunner:

@@ -6,7 +6,7 @@ import pytest
 
 from bus_fixtures import air_profile, offline, short_profile  # noqa: F401 (fixtures)
 from gfbench import control
-from nav.runner import AirStart, GroundStart
+from nav.states import AirStart, GroundStart
 
 
 def test_air_start_crosses_as_json_exactly(air_profile):

@@ -8,7 +8,8 @@ import pytest
 
 from nav import earth, kalman, measurements
 from nav.accel_array import cube
-from nav.errormodel import DB, DV, DW, EPS, n_states, noise_matrix, system_matrix
+from nav.errormodel import noise_matrix, system_matrix
+from nav.states import DB, DV, DW, EPS, n_states
 from nav.rotation import mat_from_euler, skew
 
 ARRAY = cube(0.1)

@@ -14,6 +14,7 @@ import pytest
 from mcap.reader import make_reader
 
 from bench.profile import DEFAULT_PROFILE, load_profile
+from bench.publisher import FLY_AHEAD_SAMPLES
 from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,  # noqa: F401
                           write_profile)
 from gfbench.bus import RunKeys
@@ -144,10 +145,13 @@ def test_a_window_below_the_ack_interval_does_not_stall(short_profile, tmp_path)
 
 def test_a_flight_that_fails_mid_run_names_the_bench_and_keeps_the_log(tmp_path):
     # the flight streams: a stall is found while the run is already on the bus (the c310,
-    # power off and told to climb, stalls after some seconds; tests/test_truth.py)
-    profile = air_start(tmp_path, 'stall', [(0, 'throttle', 0), (0, 'heading_deg', 0),
-                                            (0, 'altitude_m', 2500)], aircraft='c310',
-                        alt=1500.0, kt=120, duration=120)
+    # power off and told to climb, stalls some seconds later; tests/test_truth.py). Late
+    # enough in the flight: the bench flies up to FLY_AHEAD_SAMPLES before anyone is there.
+    t_stall = FLY_AHEAD_SAMPLES / 100 + 60
+    profile = air_start(tmp_path, 'stall', [(0, 'heading_deg', 0), (0, 'altitude_m', 1500),
+                                            (t_stall, 'throttle', 0),
+                                            (t_stall, 'altitude_m', 2500)], aircraft='c310',
+                        alt=1500.0, kt=120, duration=t_stall + 120)
     code, _, stderr = Fly(profile, tmp_path / 's.mcap').wait(120)
     # the run fails naming the bench and JSBSim's reason, not a consumer that lost it
     assert code == 1 and re.search(r'bench process \(pid \d+\) exited with status 1: .*stall',

@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from nav import kalman
-from nav.linalg import matmul
+from nav.jit import matmul
 from nav.stats import chi2_cdf, chi2_ppf
 
 

@@ -4,7 +4,8 @@ import pytest
 
 from nav import earth
 from nav.accel_array import cube
-from nav.mechanisation import NavState, Strapdown
+from nav.mechanisation import Strapdown
+from nav.states import NavState
 from nav.rotation import euler_from_quat, mat_from_euler, quat_from_mat, wrap_angle
 
 RATE = 100.0

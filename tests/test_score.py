@@ -18,7 +18,7 @@ from gfbench import cli
 from gfbench.mcaplog import LogWriter, RunLog, read_run
 from gfbench.score import DIVERGENCE_S, SETTLE_AIR_START_S, score
 from nav import earth
-from nav.filter import INNOVATION_DTYPE, nav_dtype
+from nav.states import INNOVATION_DTYPE, nav_dtype
 from nav.rotation import quat_from_rotvec, quat_mul
 
 P1 = math.erf(1 / math.sqrt(2))

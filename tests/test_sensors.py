@@ -7,7 +7,8 @@ from bench.sensors import GpsReceiver, gauss_markov, gps_fixes, ideal_outputs, i
 from gfbench.pipeline import truth_of
 from nav import earth
 from nav.accel_array import cube
-from nav.mechanisation import NavState, Strapdown
+from nav.mechanisation import Strapdown
+from nav.states import NavState
 from nav.rotation import attitude_error, mat_from_quat
 from nav.sensor_spec import grade
 

@@ -13,7 +13,7 @@ from gfbench.wire import (MAX_SENSORS, Encoder, GpsContext, WireError, decode, g
                           gps_records, hil_records, imu_records, innovation_records,
                           innovations_from, message_id, nav_from, nav_records, truth_from,
                           truth_records)
-from nav.filter import INNOVATION_DTYPE, nav_dtype
+from nav.states import INNOVATION_DTYPE, nav_dtype
 from nav.sensor_spec import G0
 
 RNG = np.random.default_rng(20260613)

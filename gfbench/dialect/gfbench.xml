@@ -35,7 +35,7 @@
       <field type="uint8_t" name="on_ground">1 when any wheel touches the ground</field>
     </message>
     <message id="54002" name="GF_NAV_STATE">
-      <description>The nav solution (nav.filter.nav_dtype without its sigmas, which GF_NAV_SIGMA carries).</description>
+      <description>The nav solution (nav.states.nav_dtype without its sigmas, which GF_NAV_SIGMA carries).</description>
       <field type="double" name="t_s" units="s">Sim time of the solution</field>
       <field type="uint32_t" name="seq">Sequence number on the nav state stream (= output record index)</field>
       <field type="double" name="lat_rad" units="rad">Geodetic latitude</field>
