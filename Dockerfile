@@ -12,6 +12,8 @@ COPY gfbench gfbench
 COPY aircraft aircraft
 # editable: the bundled profiles (aircraft/) are found beside the packages, and the MAVLink
 # dialect is generated into gfbench/ on first use
-RUN pip install --no-cache-dir -e . && mkdir -p logs
+# (and the filter's numba kernels compiled into the image: ~13 s here, not in every container)
+RUN pip install --no-cache-dir -e . && mkdir -p logs \
+    && python -c 'from nav.runner import warm_up; warm_up()'
 
 ENTRYPOINT ["gfbench"]

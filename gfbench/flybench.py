@@ -1,5 +1,6 @@
 """The bus's cost: `gfbench fly` wall time beside bare JSBSim stepping of the same profile at
-the same rate, measured in one go (target from the issue: fly <= 2x bare JSBSim).
+the same rate, each fly right after its bare stepping (target from the issue: fly <= 2x
+bare JSBSim).
 
 measure() returns the figures; fly_wall_time(profile) gives them as rows in the form
 gfbench.benchmarks' BENCHMARKS use.
@@ -19,9 +20,16 @@ from .fly import FlyOptions, fly
 TARGET_RATIO = 2.0
 
 
-def measure(profile, seed=1):
-    """{'fly_s', 'bare_jsbsim_s', 'ratio', 'messages', 'messages_per_s', ...} of one fly
-    of the profile (a bench.profile.Profile) next to bare stepping of it."""
+def measure(profile, seed=1, rounds=3):
+    """{'fly_s', 'bare_jsbsim_s', 'ratio', 'messages', 'messages_per_s', ...} of the profile
+    (a bench.profile.Profile): `rounds` times bare stepping then one fly, the figures of the
+    round with the median ratio, and every round's ratio (this machine's speed drifts by tens
+    of percent within a minute, so one pair is a poor estimate)."""
+    results = sorted((_round(profile, seed) for _ in range(rounds)), key=lambda m: m['ratio'])
+    return {**results[len(results) // 2], 'ratios': [m['ratio'] for m in results]}
+
+
+def _round(profile, seed):
     bare = bare_stepping_s(profile)
     with tempfile.TemporaryDirectory(prefix='gfbench-flybench-') as tmp:
         cpu0 = _cpu_s()
@@ -57,5 +65,6 @@ def fly_wall_time(profile):
              f"{m['messages_per_s']:,.0f} msg/s, CPU {m['cpu_children_s']:.1f} s in the "
              f"children + {m['cpu_fly_s']:.1f} s in fly (router, read-back) on "
              f"{m['cores']} cores",
-             f"bare JSBSim {m['bare_jsbsim_s']:.1f} s", f"ratio {m['ratio']:.1f}, target <= "
-             f"{TARGET_RATIO:g}")]
+             f"bare JSBSim {m['bare_jsbsim_s']:.1f} s",
+             f"ratio {m['ratio']:.2f} (median of {', '.join(f'{r:.2f}' for r in m['ratios'])}), "
+             f"target <= {TARGET_RATIO:g}")]

@@ -23,8 +23,6 @@ import numpy as np
 
 from bench.sensors import imu_array
 from nav.states import INNOVATION_DTYPE
-from nav.accel_array import cube
-from nav.config import load_config
 from nav.runner import NavRunner, warm_up
 
 from . import control
@@ -39,7 +37,6 @@ from .wire import Encoder, MalformedFrame, decode, gps_from, innovation_records,
 ROLE = 'nav'
 NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
 QUIET_S = 1.0       # after the bench's end document: how long to wait for stragglers
-WARM_UP_CUBE_M, WARM_UP_RATE_HZ = 0.1, 100.0   # any array and rate: kernels are typed, not sized
 STALL_S = 2.0       # nothing arriving while samples are held: their missing fix is lost
 
 
@@ -242,7 +239,7 @@ class NavNode:
         """Process one run from its start document to its end; returns the nav end document."""
         # numba's cached kernels take ~0.25 s to load on first use: load them while the bench
         # starts up (samples queue meanwhile), not on the run's first samples or deadlines
-        warm_up(load_config(), cube(WARM_UP_CUBE_M), WARM_UP_RATE_HZ)
+        warm_up()
         feed = NavFeed(self._publish, self._acker.progress, self.log)
         names, idle = self._names, 0.0
         while not feed.done():

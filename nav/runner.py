@@ -8,6 +8,8 @@ not change the result.
 """
 import numpy as np
 
+from .accel_array import cube
+from .config import load_config
 from .earth import gravity_down
 from .filter import GfIns, ground_start
 from .states import INNOVATION_DTYPE, AirStart, NavState, initial_covariance
@@ -75,10 +77,15 @@ class NavRunner:
                 {"started": True, **f.summary()})
 
 
-def warm_up(cfg, array, imu_rate_hz, epochs=3):
+def warm_up(cfg=None, array=None, imu_rate_hz=100.0, epochs=3):
     """Run a throwaway filter over a few epochs of a parked, level IMU and one GPS update,
     so that what is loaded or compiled on first use (numba's cached kernels, numpy's
-    dispatch) is ready before a real-time run's first sample is due."""
+    dispatch) is ready before a run's first sample. Any configuration and array do (the
+    kernels are compiled per argument type, not size): by default nav/defaults.toml's and
+    the paper's cube. On a fresh checkout this compiles the kernels into their cache
+    (~13 s, once: `make` does it at install)."""
+    cfg = load_config() if cfg is None else cfg
+    array = cube(0.1) if array is None else array
     lat, h = 0.7, 100.0
     g = gravity_down(lat, h)
     state = NavState(0.0, lat, 0.0, h, np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3),
