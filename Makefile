@@ -10,7 +10,7 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[test]'
-	# the filter's numba kernels, compiled once into their cache (~13 s) rather than by the first run
+	# the filter's numba kernels, compiled once into their cache (~20 s) rather than by the first run
 	$(PY) -c 'from nav.runner import warm_up; warm_up()'
 	touch $(STAMP)
 

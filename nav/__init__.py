@@ -30,3 +30,33 @@ Errors
     domega = omega_hat - omega, db = b_hat - b; the attitude error eps (in n) is
     defined by C_nb_hat = (I - [eps x]) C_nb.
 """
+import hashlib
+import os
+from pathlib import Path
+
+
+def numba_cache_dir(package_dir):
+    """Where the package's compiled kernels are cached: a folder named by a hash of all its
+    sources. numba invalidates a kernel's cache only when the kernel's own file changes, not
+    when a helper compiled into it does (nav.jit, earth, rotation, states): a changed
+    helper would otherwise keep running its old code, silently."""
+    digest = hashlib.sha256()
+    for f in sorted(Path(package_dir).glob('*.py')):
+        digest.update(f.name.encode() + b'\0' + f.read_bytes() + b'\0')
+    return Path(package_dir) / '__pycache__' / f'numba-{digest.hexdigest()[:16]}'
+
+
+def _use_numba_cache_dir():
+    # before any kernel module imports numba; a user's NUMBA_CACHE_DIR wins, and an
+    # unwritable checkout leaves numba its own fallback
+    if 'NUMBA_CACHE_DIR' in os.environ:
+        return
+    path = numba_cache_dir(Path(__file__).resolve().parent)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return
+    os.environ['NUMBA_CACHE_DIR'] = str(path)
+
+
+_use_numba_cache_dir()

@@ -83,7 +83,7 @@ def warm_up(cfg=None, array=None, imu_rate_hz=100.0, epochs=3):
     dispatch) is ready before a run's first sample. Any configuration and array do (the
     kernels are compiled per argument type, not size): by default nav/defaults.toml's and
     the paper's cube. On a fresh checkout this compiles the kernels into their cache
-    (~13 s, once: `make` does it at install)."""
+    (~20 s, once per version of nav/'s sources: `make` does it at install)."""
     cfg = load_config() if cfg is None else cfg
     array = cube(0.1) if array is None else array
     lat, h = 0.7, 100.0
