@@ -7,10 +7,12 @@ Every run lives under gfbench/<run-id>/, so several runs share one router withou
   ack/<role>                  JSON progress of each consumer, for the bench's flow control
   alive/<role>                liveliness tokens: who is on the run, and who went away
 
-Subscribe to several of a run's keys with ONE subscriber on a wildcard (streams_one_level,
-everything): zenoh keeps the publication order within one subscriber, but not across
-subscribers (measured: separate subscribers on two keys of one publisher saw samples up to
-1000 places out of order; one subscriber on both saw none).
+Where the order across keys matters, subscribe with ONE subscriber on a wildcard
+(streams_one_level, everything: the recorder, the bridge): zenoh keeps the publication order
+within one subscriber, but not across subscribers (measured: separate subscribers on two
+keys of one publisher saw samples up to 1000 places out of order; one subscriber on both
+saw none). The nav restores its order itself (gfbench.navproc) and subscribes per key, so
+the router sends it only what it uses.
 
 Multicast scouting is always off: sessions find each other only through the endpoints
 given, so tests and parallel runs on one machine never join each other by accident.
@@ -161,7 +163,9 @@ class RunKeys:
 
 
 class Inbox:
-    """One subscriber whose samples wait in a queue until get() takes them.
+    """Subscribers (one per key expression) whose samples wait in one queue until get()
+    takes them. Each subscriber's samples keep their publication order; samples of
+    different ones may interleave in any order (see above).
 
     The subscriber's callback (on a zenoh thread) only queues the key and bytes, and get()
     blocks on the queue without polling, so an idle consumer costs no CPU that JSBSim or
@@ -169,11 +173,12 @@ class Inbox:
     samples are batches (wire), so the callback's GIL hand-over is paid per batch, not per
     frame. The queue is unbounded: the credits (flow) bound what can be in flight."""
 
-    def __init__(self, session, key):
+    def __init__(self, session, *keys):
         self._queue = queue.SimpleQueue()
         put = self._queue.put
-        self._sub = session.declare_subscriber(
+        self._subs = [session.declare_subscriber(
             key, lambda sample: put((str(sample.key_expr), sample.payload.to_bytes())))
+            for key in keys]
 
     def get(self, timeout):
         """(key, payload) of the next sample, or None after timeout seconds without one."""

@@ -219,11 +219,13 @@ class NavNode:
 
     def __init__(self, session, keys, log=stderr_log(ROLE)):
         self.keys, self.log = keys, log
-        # one subscriber for all of them: zenoh keeps one subscriber's samples in publish
-        # order, not those of several (bus)
+        # a subscriber each, so that the router sends this process nothing else (the truth
+        # is a third of the bench's samples); the order across them does not matter: the
+        # samples wait for their fixes (gps_before) and for the start document, and the end
+        # is known from the published counts
         self._names = {keys.stream('imu'): 'imu', keys.stream('gps'): 'gps',
                        keys.control: 'control'}
-        self._inbox = Inbox(session, keys.streams_one_level)
+        self._inbox = Inbox(session, *self._names)
         self._pubs = {name: declare_publisher(session, keys.stream(name)) for name in NAV_STREAMS}
         self._encoders = {name: Encoder(name) for name in NAV_STREAMS}
         self._control = declare_publisher(session, keys.control)
@@ -254,11 +256,10 @@ class NavNode:
                 continue
             idle = 0.0
             key, payload = item
-            name = names.get(key)
-            if name:                # the run's other one-level keys (truth) are not ours
-                feed.handle(name, payload)
-                if name == 'control' and feed.start:      # (follow() is idempotent)
-                    self._acker.follow(feed.start.doc)
+            name = names[key]
+            feed.handle(name, payload)
+            if name == 'control' and feed.start:      # (follow() is idempotent)
+                self._acker.follow(feed.start.doc)
         doc = feed.finish()
         self._control.put(control.encode(doc))
         self._acker.send(feed.consumed, feed.t_s, done=True)
