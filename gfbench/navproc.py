@@ -7,7 +7,9 @@ applied (fixes are numbered by their stream's sequence). So the nav output equal
 offline navigate() bit for bit. A fix that never comes (lost) cannot stall the run: held
 samples make the bench wait for credits, so when nothing at all has arrived for STALL_S
 the missing fix is not on its way; the oldest sample then goes ahead without it, and the
-fix counts as lost (or late, if it turns up after all). The same happens at the end.
+fix counts as lost (or late, if it turns up after all). The bench's end document may
+overtake its last samples (they travel on other keys): held samples go ahead without a
+missing fix only once every fix the bench published has arrived, or nothing more comes.
 
 Bus samples are batches of frames (wire); what the nav publishes goes out batched the same
 way: whatever one incoming batch produced, one bus sample per stream. Malformed frames (and
@@ -63,6 +65,12 @@ class NavFeed:
     @property
     def ending(self):
         return self.bench_end is not None
+
+    def _fixes_all_in(self):
+        """The bench has ended and every fix it published has arrived: a fix still missing
+        is lost, not late."""
+        return self.ending and \
+            self.health.received('gps') >= self.bench_end['published'].get('gps', 0)
 
     # -- arrival ---------------------------------------------------------------------------
     def handle(self, name, payload):
@@ -149,7 +157,7 @@ class NavFeed:
             need = int(before[0])
             waiting = need > self.next_fix and any(i not in self.fixes
                                                    for i in range(self.next_fix, need))
-            if waiting and not (force or self.ending):
+            if waiting and not (force or self._fixes_all_in()):
                 break
             # forced, the first sample goes without its missing fixes; the samples after
             # it that need no other fix then follow as usual
@@ -206,7 +214,8 @@ class NavFeed:
             raise control.ControlError("the run ended before its start document arrived")
         if self.bench_end is None:
             raise control.ControlError("the bench left before its end document arrived")
-        self._release()
+        while self.held:        # nothing more is coming: what waits for a lost fix goes now
+            self._release(force=True)
         return control.end_document(ROLE, self.start.doc['run_id'], self.t_s,
                                     dict(self.published), summary=self.runner.results()[2],
                                     consumed=self.consumed,

@@ -29,16 +29,20 @@ def nav_payloads(run):
             ('control', control.encode(end)))
 
 
-def feed(payloads, end, stall_after=None):
-    """Run a NavFeed over payloads; (states, innovations, end document)."""
+def feed(payloads, end, stall_after=None, end_at=None):
+    """Run a NavFeed over payloads, the bench's end document after them (or before
+    payloads[end_at]); (states, innovations, end document)."""
     out = {}
     f = NavFeed(lambda name, records: out.setdefault(name, []).append(records),
                 lambda n, t: None, lambda text: None)
     for i, (name, payload) in enumerate(payloads):
+        if i == end_at:
+            f.handle(*end)
         f.handle(name, payload)
         if stall_after is not None and i == stall_after:
             f.give_up()             # what NavNode does when nothing arrives for STALL_S
-    f.handle(*end)
+    if end_at is None:
+        f.handle(*end)
     doc = f.finish()
     states = nav_from(np.concatenate(out['nav/state']), np.concatenate(out['nav/sigma']))
     return states, innovations_from(np.concatenate(out['nav/innovation'])), doc
@@ -68,6 +72,22 @@ def test_delayed_and_early_fixes_give_the_offline_result(short_profile):
     shuffled = [payloads[0]] + [item for _, _, item in sorted(keyed)]
     assert shuffled != payloads
     states, innovations, doc = feed(shuffled, end)
+    assert_same_as_offline(states, innovations, res)
+    assert doc['bus']['streams']['gps']['lost'] == 0
+
+
+def test_an_end_document_ahead_of_the_last_fixes_waits_for_them(short_profile):
+    # the end document is on the control key, the last samples on imu and gps: from
+    # different subscribers they may arrive in any order. Samples must still wait for their
+    # fixes, which are late, not lost, while the bench's published count is not reached.
+    run, res = offline(short_profile, 1)
+    payloads, end = nav_payloads(run)
+    last_gps = [i for i, (name, _) in enumerate(payloads) if name == 'gps'][-1]
+    # the last fix comes last of all, after the IMU samples that need it, and the end
+    # document before those
+    reordered = payloads[:last_gps] + payloads[last_gps + 1:] + [payloads[last_gps]]
+    assert reordered[last_gps][0] == 'imu'
+    states, innovations, doc = feed(reordered, end, end_at=last_gps)
     assert_same_as_offline(states, innovations, res)
     assert doc['bus']['streams']['gps']['lost'] == 0
 
