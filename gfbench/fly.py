@@ -77,6 +77,7 @@ class FlyResult:
     wall_s: float
     pids: dict                          # role -> pid of the child processes
     runlog: object = None               # mcaplog.RunLog of a completed run
+    cpu_s: dict | None = None           # role -> CPU seconds of the children that exited
 
     @property
     def ok(self):
@@ -121,14 +122,16 @@ def fly(opts: FlyOptions, err=sys.stderr):
         if router is not None:
             router.close()
     pids = {c.role: c.pid for c in children}
+    cpu = {c.role: c.cpu_s for c in children if c.cpu_s is not None}
     wall = time.perf_counter() - t0
     if failure:
-        return FlyResult(run_id, mcap, failure, wall, pids)
+        return FlyResult(run_id, mcap, failure, wall, pids, cpu_s=cpu)
     try:
         runlog = read_run(mcap)
     except LogError as e:
-        return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids)
-    return FlyResult(run_id, mcap, None, wall, pids, runlog)
+        return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids,
+                         cpu_s=cpu)
+    return FlyResult(run_id, mcap, None, wall, pids, runlog, cpu)
 
 
 def _command(role, profile, opts, keys, endpoints, mcap):
@@ -152,6 +155,7 @@ class _Child:
 
     def __init__(self, role, args, watch):
         self.role, self.tail = role, deque(maxlen=TAIL_LINES)
+        self.cpu_s = None               # user + system CPU seconds, once it has exited
         env = dict(os.environ)
         env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(PROJECT_ROOT),
                                                           env.get('PYTHONPATH')]))
@@ -171,7 +175,14 @@ class _Child:
                 watch.progress.line(line)
 
     def exit_status(self):
-        return self.popen.poll()
+        """The exit status, None while it runs. Reaped here (wait4, not Popen.poll) for the
+        CPU the child used, which `make bench` reports per process."""
+        if self.popen.returncode is None:
+            pid, status, usage = os.wait4(self.pid, os.WNOHANG)
+            if pid:
+                self.popen.returncode = os.waitstatus_to_exitcode(status)
+                self.cpu_s = usage.ru_utime + usage.ru_stime
+        return self.popen.returncode
 
     def why(self):
         code = self.popen.returncode

@@ -48,7 +48,7 @@ def _round(profile, seed):
             'bare_jsbsim_s': bare, 'ratio': total / bare, 'target_ratio': TARGET_RATIO,
             'messages': n, 'messages_per_s': n / result.wall_s,
             'imu_samples': result.runlog.imu_count, 'cpu_children_s': cpu[0],
-            'cpu_fly_s': cpu[1], 'cores': os.cpu_count()}
+            'cpu_fly_s': cpu[1], 'cpu_s': result.cpu_s, 'cores': os.cpu_count()}
 
 
 def _cpu_s():
@@ -62,9 +62,9 @@ def fly_wall_time(profile):
     m = measure(profile)
     return [("gfbench fly (bus, 4 processes)",
              f"{m['fly_s']:.1f} s (run {m['run_s']:.1f} s + log read and score), "
-             f"{m['messages_per_s']:,.0f} msg/s, CPU {m['cpu_children_s']:.1f} s in the "
-             f"children + {m['cpu_fly_s']:.1f} s in fly (router, read-back) on "
-             f"{m['cores']} cores",
+             f"{m['messages_per_s']:,.0f} msg/s, CPU "
+             + ', '.join(f"{role} {s:.1f} s" for role, s in m['cpu_s'].items())
+             + f" + {m['cpu_fly_s']:.1f} s in fly (router, read-back) on {m['cores']} cores",
              f"bare JSBSim {m['bare_jsbsim_s']:.1f} s",
              f"ratio {m['ratio']:.2f} (median of {', '.join(f'{r:.2f}' for r in m['ratios'])}), "
              f"target <= {TARGET_RATIO:g}")]

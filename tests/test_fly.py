@@ -2,6 +2,7 @@
 import json
 import os
 import re
+import resource
 import signal
 import subprocess
 import sys
@@ -19,6 +20,7 @@ from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,
                           write_profile)
 from gfbench.bus import RunKeys
 from gfbench.flow import parse_ack
+from gfbench.fly import FlyOptions, fly
 from gfbench.mcaplog import read_run
 from gfbench.wire import Encoder, imu_records
 from test_truth import air_start
@@ -270,3 +272,18 @@ def test_fly_the_default_profile(tmp_path):
     assert len(log.states) == s['nav/state']['published'] == len(res.states)
     assert len(log.innovations) == s['nav/innovation']['published'] == len(res.innovations)
     assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
+
+
+def test_the_cpu_of_each_child_is_reported(short_profile, tmp_path):
+    def children_cpu_s():
+        r = resource.getrusage(resource.RUSAGE_CHILDREN)
+        return r.ru_utime + r.ru_stime
+    before = children_cpu_s()
+    result = fly(FlyOptions(short_profile.path, out=tmp_path / 'c.mcap', progress=False),
+                 err=open(os.devnull, 'w'))
+    assert result.ok, result.failure
+    # every role's figure, and nothing else's: the kernel's own account of the children
+    # this process reaped is their sum (to its microsecond resolution)
+    assert set(result.cpu_s) == {'nav', 'record', 'bench'}
+    assert all(s > 0.0 for s in result.cpu_s.values())
+    assert sum(result.cpu_s.values()) == pytest.approx(children_cpu_s() - before, abs=1e-3)
