@@ -27,4 +27,4 @@ bench: $(STAMP)
 	$(VENV)/bin/gfbench benchmark
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info nav/__pycache__/numba-*
