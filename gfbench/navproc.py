@@ -52,8 +52,7 @@ class NavFeed:
         self.start = None
         self.early = []             # data that overtook the start document
         self.runner = None
-        self.held = deque()         # runs of IMU samples waiting for their fixes:
-        self.n_held = 0             # (t_s, seq, gps_before, A) arrays; how many samples
+        self.held = deque()         # runs of samples awaiting fixes: (t_s, seq, gps_before, A)
         self.fixes = {}             # fix index -> GPS_DTYPE record, not yet applied
         self.next_fix = 0           # fixes below this index have been applied or given up
         self.consumed = 0           # IMU samples fed to the runner
@@ -127,7 +126,6 @@ class NavFeed:
                 # a run of samples, handed to the runner in pieces as their fixes come
                 self.held.append((records['t_s'], records['seq'], records['gps_before'],
                                   records['accel'][:, :m]))
-                self.n_held += len(records)
                 if self.deadlines:
                     for seq in records['seq'].tolist():
                         self.deadlines.received(seq)
@@ -168,7 +166,7 @@ class NavFeed:
                     runner.on_gps(fix)
                 else:
                     self.log(f"IMU sample {seq[0]} goes ahead without GPS fix {i} "
-                             f"({self.n_held} samples held)")
+                             f"({sum(len(run[0]) for run in self.held)} samples held)")
             self.next_fix = max(self.next_fix, need)
             k = int(np.argmax(before != need)) or len(before)
             runner.on_imu(t_s[:k], A[:k])
@@ -179,7 +177,6 @@ class NavFeed:
                 self.held.popleft()
             else:
                 self.held[0] = (t_s[k:], seq[k:], before[k:], A[k:])
-            self.n_held -= k
             self.consumed += k
             self.t_s = float(t_s[k - 1])
             self.ack(self.consumed, self.t_s)

@@ -26,7 +26,7 @@ def discretise(F, G, Q, dt):
     """
     A = F * dt
     A2 = matmul(A, A)
-    # A^3 as A A^2: every product has the sparse A on the left (linalg.matmul)
+    # A^3 as A A^2: every product has the sparse A on the left (jit.matmul)
     Phi = np.eye(F.shape[0]) + A + A2 / 2 + matmul(A, A2) / 6
     W = matmul(matmul(G, Q), G.T)
     # with B = A W and S = B + B^T the series is Qd = (W + S/2 + (A S + (A S)^T)/6) dt,

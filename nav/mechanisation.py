@@ -103,6 +103,13 @@ def _rotvec_quat(tx, ty, tz):
 
 
 @njit(cache=True)
+def _quat_mul(aw, ax, ay, az, bw, bx, by, bz):
+    """Hamilton product a * b of quaternions given by their components."""
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
+
+
+@njit(cache=True)
 def _correct(x, b, dr, dv, eps, domega, db):
     # compiled: it runs every epoch, and on 3-vectors numpy's per-call overhead is its cost
     x[POS] -= dr
@@ -110,11 +117,7 @@ def _correct(x, b, dr, dv, eps, domega, db):
     # q_nb <- q(eps) * q_nb, normalised
     pw, px, py, pz = _rotvec_quat(eps[0], eps[1], eps[2])
     q = x[QUAT]
-    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
-    q[0] = pw * qw - px * qx - py * qy - pz * qz
-    q[1] = pw * qx + px * qw + py * qz - pz * qy
-    q[2] = pw * qy - px * qz + py * qw + pz * qx
-    q[3] = pw * qz + px * qy - py * qx + pz * qw
+    q[0], q[1], q[2], q[3] = _quat_mul(pw, px, py, pz, q[0], q[1], q[2], q[3])
     q /= math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     x[RATE] -= domega
     b -= db
@@ -203,10 +206,7 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
         vn, ve, vd = vn1, ve1, vd1
         # eq. (7): q_nb <- q(-omega_in dt) q_nb q(theta)
         pw, px, py, pz = _rotvec_quat(tx, ty, tz)
-        qw, qx, qy, qz = (qw * pw - qx * px - qy * py - qz * pz,
-                          qw * px + qx * pw + qy * pz - qz * py,
-                          qw * py - qx * pz + qy * pw + qz * px,
-                          qw * pz + qx * py - qy * px + qz * pw)
+        qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, pw, px, py, pz)
         # the n frame turns < 1e-5 rad a step: its quaternion to first order (error < 1e-16)
         qw, qx, qy, qz = (qw + an * qx + ae * qy + ad * qz,
                           qx - an * qw - ae * qz + ad * qy,

@@ -21,7 +21,6 @@ class NavRunner:
         self.filter = None
         self._first_fix = None
         self._pending = []          # runs of samples held until the filter can start
-        self._n_pending = 0
         self._t0 = None
 
     def on_gps(self, fix):
@@ -54,10 +53,10 @@ class NavRunner:
             return A[:0]            # nothing to start from yet: the INS is not running
         # samples up to the first fix are before the INS starts
         n_block = int(round(self.cfg.epoch_s * self.imu_rate_hz))
-        take = np.flatnonzero(t_s > self._t0 + 1e-9)[:n_block - self._n_pending]
+        n_pending = sum(map(len, self._pending))
+        take = np.flatnonzero(t_s > self._t0 + 1e-9)[:n_block - n_pending]
         self._pending.append(A[take])
-        self._n_pending += len(take)
-        if self._n_pending < n_block:
+        if n_pending + len(take) < n_block:
             return A[:0]
         block = np.concatenate(self._pending)
         state, P0 = ground_start(self.cfg, self.array, self._t0, self._first_fix, block,
