@@ -20,7 +20,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.profile import GRADES, load_profile
-from bench.truth import CHUNK_SAMPLES
 from gfbench import control, flow
 from gfbench.bus import declare_publisher
 from gfbench.env import env
@@ -102,7 +101,8 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
         # pieces); nothing goes out before they are here. An air start is known from the
         # first piece on.
         flown = [next(chunks)]
-        while not credits.consumers_here() and len(flown) * CHUNK_SAMPLES < FLY_AHEAD_SAMPLES:
+        while not credits.consumers_here() and \
+                flown[-1].k0 + len(flown[-1].truth) < FLY_AHEAD_SAMPLES:
             chunk = next(chunks, None)
             if chunk is None:
                 break

@@ -174,7 +174,6 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
             steps, samples = [], []
 
 
-
 def _interval_sums(steps, omega_0, omega_ib, dt):
     """The _INTERVAL columns of n samples from their steps' (n, n_sub, 7) values
     (fb x, y, z lbs, mass slugs, {p,q,r}idot): sums of f = F / m, the omega increment and

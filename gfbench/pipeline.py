@@ -9,7 +9,7 @@ import numpy as np
 
 from bench.initial import air_start
 from bench.sensors import GpsModel, GpsReceiver, ImuModel, imu_array
-from bench.truth import CHUNK_SAMPLES, fly, fly_chunks, n_samples
+from bench.truth import CHUNK_SAMPLES, fly_chunks, n_samples
 from nav.config import load_config
 from nav.states import GroundStart
 from nav.sensor_spec import grade as sensor_grade
@@ -70,7 +70,8 @@ def truth_of(profile):
     """The JSBSim truth of a profile, flown once per process (it is deterministic)."""
     key = _truth_key(profile)
     if key not in _TRUTH_CACHE:
-        _TRUTH_CACHE[key] = fly(profile)
+        for _ in truth_chunks(profile):     # flies it, and caches it whole
+            pass
     return _TRUTH_CACHE[key]
 
 
