@@ -13,7 +13,7 @@ import numpy as np
 from . import control
 from .wire import MALFORMED_KINDS, MalformedFrame
 
-LOG_FIRST = 20              # malformed samples logged one by one; after that only counted
+LOG_FIRST = 20              # malformed samples per stream logged one by one; then only counted
 
 
 def log_first(log, n, text, what):
@@ -79,11 +79,13 @@ class BusHealth:
         self.seq = {}
 
     def bad(self, stream, err):
-        """Count (and, for the first few, log) a malformed sample on stream."""
+        """Count (and, for the first few on each stream, log) a malformed sample on stream.
+        The limit is per stream so that a flood on one stream can't hide damage on another."""
         self.malformed[err.kind] += 1
         self.malformed_by_stream[stream] += 1
-        log_first(self.log, sum(self.malformed.values()),
-                  f"skipped a malformed sample on {stream}: {err}", "malformed samples")
+        log_first(self.log, self.malformed_by_stream[stream],
+                  f"skipped a malformed sample on {stream}: {err}",
+                  f"malformed samples on {stream}")
 
     def document(self, payload):
         """The control document in payload, or None (counted as garbage on control)."""

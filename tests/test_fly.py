@@ -193,7 +193,9 @@ def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_pa
     # the nav skipped them too, said so, and its output is untouched by them
     nav = log.messages['nav']
     assert nav['malformed_total'] == 40 and nav['streams']['imu']['lost'] == 0
+    # (each stream's first few are logged, whichever stream's garbage the nav took first)
     assert 'nav: skipped a malformed sample on imu' in stderr
+    assert 'nav: skipped a malformed sample on gps' in stderr
     assert log.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
 
 

@@ -7,10 +7,10 @@ import pytest
 from bench.profile import GpsSpec
 from bench.sensors import GPS_DTYPE, GpsReceiver, gps_fixes
 from bench.truth import TRUTH_DTYPE
-from gfbench.integrity import BusHealth, SeqTracker
+from gfbench.integrity import LOG_FIRST, BusHealth, SeqTracker
 from gfbench.mavdialect import dialect
-from gfbench.wire import (MAX_SENSORS, Encoder, GpsContext, WireError, decode, gps_from,
-                          gps_records, hil_records, imu_records, innovation_records,
+from gfbench.wire import (MAX_SENSORS, Encoder, GpsContext, MalformedFrame, WireError, decode,
+                          gps_from, gps_records, hil_records, imu_records, innovation_records,
                           innovations_from, message_id, nav_from, nav_records, truth_from,
                           truth_records)
 from nav.states import INNOVATION_DTYPE, nav_dtype
@@ -214,6 +214,22 @@ def test_malformed_samples_are_classified_and_counted():
     records, seqs, errors = decode(good + bytes(bad_crc) + good2 + b'\x00', 'imu')
     assert records['seq'].tolist() == [0, 1] and seqs == [0, 1]
     assert [e.kind for e in errors] == ['garbage', 'bad_crc']
+
+
+def test_a_flood_of_garbage_on_one_stream_does_not_hide_garbage_on_another():
+    logged = []
+    health = BusHealth(log=logged.append)
+    flood = LOG_FIRST + 5
+    for _ in range(flood):
+        health.bad('gps', MalformedFrame('garbage', 'x'))
+    health.bad('imu', MalformedFrame('bad_crc', 'y'))
+    on = {s: [m for m in logged if m.startswith(f'skipped a malformed sample on {s}')]
+          for s in ('gps', 'imu')}
+    # the flood is logged up to the limit and then only counted; the imu's one still shows
+    assert len(on['gps']) == LOG_FIRST and len(on['imu']) == 1
+    assert 'further malformed samples on gps are counted, not logged' in logged
+    counts = health.summary()['malformed']
+    assert counts['garbage'] == flood and counts['bad_crc'] == 1
 
 
 def test_sequence_tracking_unwraps_8_bit_and_spots_gaps_and_reordering():
