@@ -46,6 +46,8 @@ parked alignment).
 """
 import math
 import time
+from array import array
+from operator import call
 
 import jsbsim
 import numpy as np
@@ -144,9 +146,11 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
     """Steps the whole flight; yields (k0, rows) of up to `chunk` samples from sample k0:
     rows (n, len(_ROW)), each sample's _SAMPLED values then its interval's (_INTERVAL).
 
-    Per step only the values are read (a tuple of seven calls, the cheapest Python can do);
-    the interval sums are formed per piece in numpy, in the same order of operations as a
-    per-step loop would, so the numbers do not depend on the piece size."""
+    Per step only the values are read (a tuple of seven calls, the cheapest Python can do)
+    into a flat buffer of doubles, which numpy then takes as it is (converting lists of
+    lists cost more than the reads); the interval sums are formed per piece in numpy, in
+    the same order of operations as a per-step loop would, so the numbers do not depend on
+    the piece size."""
     dt = 1.0 / profile.sim_rate_hz
     run, update = fdm.run, pilot.update
     fx, fy, fz = (reader(fdm, f'forces/fb{a}-total-lbs') for a in 'xyz')
@@ -155,23 +159,25 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
     sampled = [reader(fdm, name) for name in _SAMPLED]
     check = _Checks(profile, start)
     omega = np.array([reader(fdm, f'velocities/{a}i-rad_sec')() for a in 'pqr'])
-    steps, samples = [], []
-    for k in range(n_rec):
-        for j in range((k - 1) * n_sub, k * n_sub):
-            update(j * dt)
-            steps.append((fx(), fy(), fz(), mass(), ax(), ay(), az()))
-            if not run():
-                raise FlightError(f"{profile.name}: t = {j * dt:.3f} s: JSBSim stopped")
-        samples.append([read() for read in sampled])
-        if len(samples) == chunk or k == n_rec - 1:
-            k0 = k + 1 - len(samples)
-            s = np.array(samples)
-            rows = np.hstack([s, _interval_sums(np.array(steps).reshape(len(s), n_sub, 7),
-                                                omega, s[:, _OMEGA_IB], dt)])
-            check(np.arange(k0, k + 1) / profile.imu.rate_hz, rows)
-            omega = s[-1, _OMEGA_IB]
-            yield k0, rows
-            steps, samples = [], []
+    k0 = 0
+    while k0 < n_rec:
+        n = min(chunk, n_rec - k0)
+        steps, samples = array('d'), array('d')
+        add_step, add_sample = steps.extend, samples.extend
+        for k in range(k0, k0 + n):
+            for j in range((k - 1) * n_sub, k * n_sub):
+                update(j * dt)
+                add_step((fx(), fy(), fz(), mass(), ax(), ay(), az()))
+                if not run():
+                    raise FlightError(f"{profile.name}: t = {j * dt:.3f} s: JSBSim stopped")
+            add_sample(map(call, sampled))
+        s = np.frombuffer(samples).reshape(n, len(_SAMPLED))
+        rows = np.hstack([s, _interval_sums(np.frombuffer(steps).reshape(n, n_sub, 7),
+                                            omega, s[:, _OMEGA_IB], dt)])
+        check(np.arange(k0, k0 + n) / profile.imu.rate_hz, rows)
+        omega = s[-1, _OMEGA_IB]
+        yield k0, rows
+        k0 += n
 
 
 def _interval_sums(steps, omega_0, omega_ib, dt):
