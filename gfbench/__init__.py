@@ -2,3 +2,4 @@
 
 Frames, names and units follow the conventions stated in the `nav` package docstring.
 """
+import nav  # noqa: F401 (first: it sets up the process's numerics before numpy loads)

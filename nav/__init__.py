@@ -46,6 +46,13 @@ def numba_cache_dir(package_dir):
     return Path(package_dir) / '__pycache__' / f'numba-{digest.hexdigest()[:16]}'
 
 
+def _single_threaded_blas():
+    # numpy's OpenBLAS starts a thread per core when it loads (~0.13 s of CPU in every
+    # process) for products of a few rows, which one thread does faster; a user's setting
+    # wins. bench and gfbench import this package first, so this runs before numpy loads.
+    os.environ.setdefault('OPENBLAS_NUM_THREADS', '1')
+
+
 def _use_numba_cache_dir():
     # before any kernel module imports numba; a user's NUMBA_CACHE_DIR wins, and an
     # unwritable checkout leaves numba its own fallback
@@ -59,4 +66,5 @@ def _use_numba_cache_dir():
     os.environ['NUMBA_CACHE_DIR'] = str(path)
 
 
+_single_threaded_blas()
 _use_numba_cache_dir()
