@@ -3,12 +3,13 @@
 Why not the mcap library's Writer and StreamReader: they spend tens of µs of Python on each
 message (a record object, field-by-field serialisation, a Python object per record read
 back), which for a run's ~140,000 messages was most of the recorder's CPU and a second of
-every read-back. Here a batch of messages becomes its records in one join (per message one
-struct.pack), chunks are compressed and checked by C code (zstandard, zlib.crc32), and
-reading walks the records with struct, keeping only the data of the topics asked for and
-counting the others, from the message indexes of chunks that hold nothing else. The mcap
-library stays the reference: the tests read what McapWriter writes with its StreamReader
-(CRCs checked) and its indexed reader, and check every index against the records.
+every read-back. Here a batch of messages is only kept until its chunk is written, when the
+chunk's messages become their records at once (headers packed by numpy, one join), chunks
+are compressed and checked by C code (zstandard, zlib.crc32), and reading walks the records
+with struct, keeping only the data of the topics asked for and counting the others, from
+the message indexes of chunks that hold nothing else. The mcap library stays the reference:
+the tests read what McapWriter writes with its StreamReader (CRCs checked) and its indexed
+reader, and check every index against the records.
 
 File layout (MCAP spec, https://mcap.dev/spec): magic, Header; Schema and Channel records
 (top level, each written as it is registered, so before any chunk holding its messages);
@@ -24,7 +25,6 @@ import time
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
-from itertools import accumulate
 
 import lz4.frame
 import numpy as np
@@ -46,6 +46,9 @@ _RECORD = struct.Struct('<BQ')                  # opcode, content length
 _MESSAGE_HEADER = struct.Struct('<BQHIQQ')
 _MESSAGE_HEAD = _MESSAGE_HEADER.size            # 31: a Message record's bytes before its data
 _MESSAGE_LENGTH = _MESSAGE_HEAD - _RECORD.size  # its content length without the data
+_MESSAGE_HEADER_DTYPE = np.dtype([('op', 'u1'), ('length', '<u8'), ('channel', '<u2'),
+                                  ('sequence', '<u4'), ('log_time', '<u8'),
+                                  ('publish_time', '<u8')])    # packed: _MESSAGE_HEADER's layout
 _INDEX_ENTRY = np.dtype([('log_time', '<u8'), ('offset', '<u8')])
 _FOOTER = struct.Struct('<BQQQI')
 _ZSTD = zstandard.ZstdDecompressor()
@@ -77,14 +80,35 @@ def _u64_map(mapping):
     return _prefixed(b''.join(struct.pack('<HQ', k, v) for k, v in mapping.items()))
 
 
+def _message_records(c):
+    """The Message records of a _Chunk, joined; each message's channel id, log time and
+    offset in them (numpy arrays). The records' headers are packed by numpy, all at once."""
+    n = len(c.datas)
+    lengths = np.fromiter(map(len, c.datas), np.int64, n)
+    sizes = lengths + _MESSAGE_HEAD
+    offsets = np.cumsum(sizes) - sizes
+    cids = np.repeat(*(np.array(column, np.int64) for column in zip(*c.channels)))
+    times = np.array(c.log_times, np.uint64)
+    headers = np.empty(n, _MESSAGE_HEADER_DTYPE)
+    headers['op'], headers['length'], headers['channel'] = \
+        OP_MESSAGE, lengths + _MESSAGE_LENGTH, cids
+    headers['sequence'] = np.array(c.sequences, np.int64) & 0xFFFFFFFF
+    headers['log_time'] = headers['publish_time'] = times
+    records = [None] * (2 * n)
+    records[0::2] = headers.view(f'V{_MESSAGE_HEAD}').tolist()     # a bytes object each
+    records[1::2] = c.datas
+    return b''.join(records), cids, times, offsets
+
+
 @dataclass
 class _Chunk:
-    """The Message records of a chunk being built."""
-    parts: list = field(default_factory=list)
-    size: int = 0
-    start: int = 0              # earliest and latest log time
-    end: int = 0
-    index: dict = field(default_factory=dict)   # channel id -> (log times, offsets)
+    """The messages of a chunk being built, as add() got them: their records are made when
+    the chunk is written, all at once."""
+    datas: list = field(default_factory=list)
+    log_times: list = field(default_factory=list)
+    sequences: list = field(default_factory=list)
+    channels: list = field(default_factory=list)    # (channel id, messages) of each add()
+    size: int = 0                                   # of its records, uncompressed
 
 
 class McapWriter:
@@ -140,28 +164,17 @@ class McapWriter:
         numbers (ints, wrapped to 32 bits), data (bytes each)."""
         if not datas:
             return
-        # per message only a struct.pack: numpy's per-call overhead costs more on batches of
-        # a few messages, which most are
-        pack, cid = _MESSAGE_HEADER.pack, channel_id
-        records = [None] * (2 * len(datas))
-        records[0::2] = [pack(OP_MESSAGE, _MESSAGE_LENGTH + len(d), cid, s & 0xFFFFFFFF, t, t)
-                         for d, s, t in zip(datas, sequences, log_times)]
-        records[1::2] = datas
-        group = self._group_of[cid]
+        # only list extends here, the records are made per chunk (_write_chunk): most
+        # batches are of a few messages, too few for numpy's per-call overhead to pay
+        group = self._group_of[channel_id]
         c = self._open.get(group)
         if c is None:
             c = self._open[group] = _Chunk()
-        offsets = list(accumulate((_MESSAGE_HEAD + len(d) for d in datas[:-1]), initial=c.size))
-        c.parts.append(b''.join(records))
-        c.size = offsets[-1] + _MESSAGE_HEAD + len(datas[-1])
-        times, where = c.index.setdefault(cid, ([], []))
-        times += log_times
-        where += offsets
-        lo, hi = min(log_times), max(log_times)
-        c.start, c.end = (lo, hi) if len(c.parts) == 1 else (min(c.start, lo), max(c.end, hi))
-        self._counts[cid] += len(datas)
-        self._time_range = (lo, hi) if self._time_range is None else \
-            (min(self._time_range[0], lo), max(self._time_range[1], hi))
+        c.datas += datas
+        c.log_times += log_times
+        c.sequences += sequences
+        c.channels.append((channel_id, len(datas)))
+        c.size += _MESSAGE_HEAD * len(datas) + sum(map(len, datas))
         if time.monotonic() - self._flushed > FLUSH_S:
             self.flush()
         elif c.size >= CHUNK_BYTES:
@@ -175,27 +188,33 @@ class McapWriter:
         self._open.clear()
 
     def _write_chunk(self, c):
-        data = b''.join(c.parts)
+        data, cids, times, offsets = _message_records(c)
         compressed = self._zstd.compress(data)
-        chunk = _record(OP_CHUNK, struct.pack('<QQQI', c.start, c.end, len(data), zlib.crc32(data)),
+        start_time, end_time = int(times.min()), int(times.max())
+        chunk = _record(OP_CHUNK, struct.pack('<QQQI', start_time, end_time, len(data),
+                                              zlib.crc32(data)),
                         _string('zstd'), _prefixed(compressed, '<Q'))
         start = self._offset
-        indexes, offsets = [], {}
+        indexes, index_offsets = [], {}
         at = start + len(chunk)
-        for cid, (times, where) in c.index.items():
-            times, where = np.array(times, np.uint64), np.array(where, np.uint64)
-            entries = np.empty(len(times), _INDEX_ENTRY)
-            order = np.argsort(times, kind='stable')
-            entries['log_time'], entries['offset'] = times[order], where[order]
+        # one Message Index per channel, in the order the chunk's first add() of each came
+        for cid in dict.fromkeys(cid for cid, _ in c.channels):
+            mine = cids == cid
+            entries = np.empty(int(mine.sum()), _INDEX_ENTRY)
+            order = np.argsort(times[mine], kind='stable')
+            entries['log_time'], entries['offset'] = times[mine][order], offsets[mine][order]
             indexes.append(_record(OP_MESSAGE_INDEX, struct.pack('<H', cid),
                                    _prefixed(entries.tobytes())))
-            offsets[cid] = at
+            index_offsets[cid] = at
             at += len(indexes[-1])
+            self._counts[cid] += len(entries)
         self._write(chunk, *indexes)
+        self._time_range = (start_time, end_time) if self._time_range is None else \
+            (min(self._time_range[0], start_time), max(self._time_range[1], end_time))
         self._summary[OP_CHUNK_INDEX].append(_record(
-            OP_CHUNK_INDEX, struct.pack('<QQQQ', c.start, c.end, start, len(chunk)),
-            _u64_map(offsets), struct.pack('<Q', at - start - len(chunk)), _string('zstd'),
-            struct.pack('<QQ', len(compressed), len(data))))
+            OP_CHUNK_INDEX, struct.pack('<QQQQ', start_time, end_time, start, len(chunk)),
+            _u64_map(index_offsets), struct.pack('<Q', at - start - len(chunk)),
+            _string('zstd'), struct.pack('<QQ', len(compressed), len(data))))
 
     def metadata(self, name, mapping):
         """A Metadata record (str -> str)."""
