@@ -200,9 +200,10 @@ class McapWriter:
         # one Message Index per channel, in the order the chunk's first add() of each came
         for cid in dict.fromkeys(cid for cid, _ in c.channels):
             mine = cids == cid
-            entries = np.empty(int(mine.sum()), _INDEX_ENTRY)
-            order = np.argsort(times[mine], kind='stable')
-            entries['log_time'], entries['offset'] = times[mine][order], offsets[mine][order]
+            t, where = times[mine], offsets[mine]
+            order = np.argsort(t, kind='stable')
+            entries = np.empty(len(t), _INDEX_ENTRY)
+            entries['log_time'], entries['offset'] = t[order], where[order]
             indexes.append(_record(OP_MESSAGE_INDEX, struct.pack('<H', cid),
                                    _prefixed(entries.tobytes())))
             index_offsets[cid] = at
