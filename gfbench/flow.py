@@ -170,13 +170,18 @@ class Acker:
     def __init__(self, session, keys, role, every=ACK_EVERY):
         self._pub = declare_publisher(session, keys.ack(role))
         self.every, self._last = every, 0
+        self._progress = (0, None)      # the latest progress reported: (samples, t_s)
 
     def follow(self, start_doc):
         """Ack often enough for the run's window (its start document): a window smaller
-        than ACK_EVERY would otherwise never see an ack and stall the bench."""
+        than ACK_EVERY would otherwise never see an ack and stall the bench. Progress made
+        before (samples that overtook the start document) is acked now if the new interval
+        says it is due: the bench may be waiting for exactly that ack, sending nothing more."""
         self.every = max(1, min(self.every, start_doc['window'] // 4))
+        self.progress(*self._progress)
 
     def progress(self, n, t_s):
+        self._progress = (n, t_s)
         if n - self._last >= self.every:
             self.send(n, t_s)
 
