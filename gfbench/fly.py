@@ -1,8 +1,10 @@
 """`gfbench fly PROFILE`: one whole run, each part in its own OS process.
 
 Starts a zenoh router inside this process (or uses --connect ENDPOINT), then the nav, the
-recorder and the bench as child processes on a fresh run id, shows their progress, waits
-for the end of the run, and prints the score (gfbench.score) and the MCAP path.
+recorder and the bench as child processes on a fresh run id (forked from this process,
+which has imported their modules for them, or spawned: gfbench.launch), shows their
+progress, waits for the end of the run, and prints the score (gfbench.score) and the MCAP
+path.
 
 Supervision: the children's exit statuses are polled, and their liveliness tokens
 watched (one that leaves the bus but keeps running counts as failed), so a dead process
@@ -16,7 +18,6 @@ import json
 import os
 import secrets
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -32,14 +33,15 @@ from . import control, score
 from .bus import (BusConfig, BusError, RunKeys, add_config_argument, check_run_id,
                   free_local_endpoint, open_session, router_config, run_id_argument)
 from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
+from .launch import Forker, release, spawn
 from .clierrors import guarded
 from .mavdialect import ensure_generated
 from .mcaplog import LogError, read_run
 from .proc import EXIT_FAILED, EXIT_INTERRUPTED, module_main
 from .realtime import summary_line
 
-# role -> its process module, run as `python -m` (not through gfbench.cli, which would
-# make each child pay for the imports of gfbench's other commands)
+# role -> its process module, whose main() the child runs (not gfbench.cli's, which would
+# make a spawned child pay for the imports of gfbench's other commands)
 PROCESS_MODULES = {'nav': 'gfbench.navproc', 'record': 'gfbench.recorder',
                    'bench': 'bench.publisher'}
 ROLES = ('nav', 'record', 'bench')      # start order: consumers first, they must be ready
@@ -47,6 +49,12 @@ POLL_S = 0.02          # supervision: how soon a child's exit is seen
 LEFT_GRACE_S = 2.0      # a process whose token is gone may take this long to exit by itself
 STOP_GRACE_S = 10.0     # after SIGTERM, before SIGKILL (the recorder finishes its file)
 TAIL_LINES = 20
+# In lockstep the bench is the run's critical path and the consumers only have to keep
+# within a window of it; with fewer cores than busy processes the scheduler shared them
+# evenly, and the bench waited ~1.3 s on the run queue in a 7 s run. At this nice value
+# the consumers yield to it (they still have the other cores, and all of the bench's
+# idle time when the window is full). Not in real time, where the nav's latency counts.
+CONSUMER_NICE = 10
 INTERRUPTED = "interrupted"
 PROJECT_ROOT = Path(__file__).resolve().parent.parent
 
@@ -78,6 +86,7 @@ class FlyResult:
     pids: dict                          # role -> pid of the child processes
     runlog: object = None               # mcaplog.RunLog of a completed run
     cpu_s: dict | None = None           # role -> CPU seconds of the children that exited
+    forked: bool = False                # the children were forked from this process
 
     @property
     def ok(self):
@@ -103,20 +112,37 @@ def fly(opts: FlyOptions, err=sys.stderr):
     mcap = Path(opts.out or Path('logs') / f'{run_id}.mcap')
     mcap.parent.mkdir(parents=True, exist_ok=True)
     endpoints = opts.connect or (free_local_endpoint(),)
-    router = None if opts.connect else open_session(router_config(endpoints, opts.router_config))
-    children = []
+    argvs = {role: _argv(role, profile, opts, keys, endpoints, mcap) for role in ROLES}
+    progress = _Progress(err, opts)
+    children, router, forker = [], None, None
     try:
+        forker = Forker(PROCESS_MODULES.values()) if Forker.usable() else None
+        if forker:
+            # all forked before this process opens a session: zenoh's threads must not
+            # exist when it forks; they wait to be released
+            try:
+                for role in ROLES:
+                    children.append(_Child(role, forker.fork(
+                        PROCESS_MODULES[role], argvs[role], f'gfbench-{role}', _nice(role, opts))))
+            finally:
+                forker.done()
+        router = None if opts.connect else open_session(router_config(endpoints,
+                                                                      opts.router_config))
         with open_session(BusConfig(connect=endpoints, config_file=opts.config)) as session:
-            watch = _Watch(session, keys, _Progress(err, opts), opts.verbose)
-            for role in ROLES:
-                children.append(_Child(role, _command(role, profile, opts, keys, endpoints,
-                                                      mcap), watch))
-                watch.progress.line(f"{role} started (pid {children[-1].pid})")
+            watch = _Watch(session, keys, progress, opts.verbose)
+            for i, role in enumerate(ROLES):
+                if forker:
+                    release(children[i].launched)
+                else:
+                    children.append(_Child(role, spawn(PROCESS_MODULES[role], argvs[role],
+                                                       _child_env(), _nice(role, opts))))
+                children[i].read(watch)
+                progress.line(f"{role} started (pid {children[i].pid})")
             try:
                 failure = watch.supervise(children)
             except KeyboardInterrupt:
                 failure = INTERRUPTED
-            watch.progress.close()
+            progress.close()
     finally:
         _stop(children)
         if router is not None:
@@ -124,18 +150,20 @@ def fly(opts: FlyOptions, err=sys.stderr):
     pids = {c.role: c.pid for c in children}
     cpu = {c.role: c.cpu_s for c in children if c.cpu_s is not None}
     wall = time.perf_counter() - t0
+    forked = forker is not None
     if failure:
-        return FlyResult(run_id, mcap, failure, wall, pids, cpu_s=cpu)
+        return FlyResult(run_id, mcap, failure, wall, pids, cpu_s=cpu, forked=forked)
     try:
         runlog = read_run(mcap)
     except LogError as e:
         return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids,
-                         cpu_s=cpu)
-    return FlyResult(run_id, mcap, None, wall, pids, runlog, cpu)
+                         cpu_s=cpu, forked=forked)
+    return FlyResult(run_id, mcap, None, wall, pids, runlog, cpu, forked)
 
 
-def _command(role, profile, opts, keys, endpoints, mcap):
-    args = [sys.executable, '-m', PROCESS_MODULES[role], '--run-id', keys.run_id, '--lifeline']
+def _argv(role, profile, opts, keys, endpoints, mcap):
+    """The command-line arguments of a role's process module."""
+    args = ['--run-id', keys.run_id, '--lifeline']
     for e in endpoints:
         args += ['--connect', e]
     args += ['--config', opts.config] if opts.config else []
@@ -150,47 +178,84 @@ def _command(role, profile, opts, keys, endpoints, mcap):
     return args
 
 
-class _Child:
-    """A child process, its stderr kept (its last lines name the cause of a failure)."""
+def _nice(role, opts):
+    return CONSUMER_NICE if role != 'bench' and not opts.realtime else 0
 
-    def __init__(self, role, args, watch):
-        self.role, self.tail = role, deque(maxlen=TAIL_LINES)
+
+def _child_env():
+    """A spawned child's environment: this one, with this checkout first on the path."""
+    env = dict(os.environ)
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(PROJECT_ROOT), env.get('PYTHONPATH')]))
+    return env
+
+
+class _Child:
+    """A child process (gfbench.launch), its stderr kept (its last lines name the cause of
+    a failure)."""
+
+    def __init__(self, role, launched):
+        self.role, self.launched, self.pid = role, launched, launched.pid
+        self.tail = deque(maxlen=TAIL_LINES)
+        self.returncode = None
         self.cpu_s = None               # user + system CPU seconds, once it has exited
-        env = dict(os.environ)
-        env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(PROJECT_ROOT),
-                                                          env.get('PYTHONPATH')]))
-        # stdin is the lifeline (proc.start_lifeline); own session: Ctrl-C reaches fly only
-        self.popen = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                                      stderr=subprocess.PIPE, env=env, start_new_session=True)
-        self.pid = self.popen.pid
+        self._reader = None
+        self._open = True
+
+    def read(self, watch):
+        """Keep its stderr from now on (echoed if verbose)."""
         self._reader = threading.Thread(target=self._read, args=(watch,), daemon=True,
-                                        name=f'{role}-stderr')
+                                        name=f'{self.role}-stderr')
         self._reader.start()
 
     def _read(self, watch):
-        for raw in self.popen.stderr:
+        for raw in self.launched.stderr:
             line = raw.decode(errors='replace').rstrip()
             self.tail.append(line)
             if watch.verbose:
                 watch.progress.line(line)
 
     def exit_status(self):
-        """The exit status, None while it runs. Reaped here (wait4, not Popen.poll) for the
-        CPU the child used, which `make bench` reports per process."""
-        if self.popen.returncode is None:
+        """The exit status, None while it runs. Reaped here (wait4) for the CPU the child
+        used, which `make bench` reports per process."""
+        if self.returncode is None:
             pid, status, usage = os.wait4(self.pid, os.WNOHANG)
             if pid:
-                self.popen.returncode = os.waitstatus_to_exitcode(status)
+                self.returncode = os.waitstatus_to_exitcode(status)
                 self.cpu_s = usage.ru_utime + usage.ru_stime
-        return self.popen.returncode
+        return self.returncode
+
+    def signal(self, signum):
+        # not yet reaped, so the pid is still this child's (a zombie at worst)
+        if self.exit_status() is None:
+            os.kill(self.pid, signum)
+
+    def wait(self, timeout_s=None):
+        """True once it has exited; False if it still runs after timeout_s (None: no limit)."""
+        if timeout_s is None and self.returncode is None:
+            _, status, usage = os.wait4(self.pid, 0)
+            self.returncode = os.waitstatus_to_exitcode(status)
+            self.cpu_s = usage.ru_utime + usage.ru_stime
+        deadline = time.monotonic() + (timeout_s or 0.0)
+        while self.exit_status() is None:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(POLL_S)
+        return True
+
+    def close(self):
+        """Cut its lifeline (its stdin)."""
+        if self._open:
+            self._open = False
+            os.close(self.launched.stdin)
 
     def why(self):
-        code = self.popen.returncode
+        code = self.returncode
         if code is None:
             return "is still running"
         if code < 0:
             return f"was killed by {signal.Signals(-code).name}"
-        self._reader.join(1.0)          # its last words may still be in the pipe
+        if self._reader is not None:
+            self._reader.join(1.0)      # its last words may still be in the pipe
         last = next((ln for ln in reversed(self.tail) if ln.strip()), None)
         return f"exited with status {code}" + (f": {last}" if last else "")
 
@@ -257,16 +322,14 @@ def _stop(children):
     """SIGTERM whatever still runs, SIGKILL it if it will not end."""
     running = [c for c in children if c.exit_status() is None]
     for c in running:
-        c.popen.terminate()
+        c.signal(signal.SIGTERM)
     deadline = time.monotonic() + STOP_GRACE_S
     for c in running:
-        try:
-            c.popen.wait(max(deadline - time.monotonic(), 0.1))
-        except subprocess.TimeoutExpired:
-            c.popen.kill()
-            c.popen.wait()
+        if not c.wait(max(deadline - time.monotonic(), 0.1)):
+            c.signal(signal.SIGKILL)
+            c.wait()
     for c in children:
-        c.popen.stdin.close()
+        c.close()
 
 
 class _Progress:

@@ -20,7 +20,8 @@ from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,
                           write_profile)
 from gfbench.bus import RunKeys
 from gfbench.flow import parse_ack
-from gfbench.fly import FlyOptions, fly
+from gfbench.fly import CONSUMER_NICE, FlyOptions, fly
+from gfbench.launch import Forker
 from gfbench.mcaplog import read_run
 from gfbench.wire import Encoder, imu_records
 from test_truth import air_start
@@ -74,6 +75,12 @@ def wait_until(condition, timeout, what):
         if time.monotonic() > deadline:
             raise TimeoutError(what)
         time.sleep(0.01)
+
+
+def nice_of(pid):
+    """The nice value of a running process (field 19 of /proc/PID/stat)."""
+    with open(f'/proc/{pid}/stat') as f:
+        return int(f.read().rsplit(')', 1)[1].split()[16])
 
 
 def dead(pid):
@@ -205,6 +212,8 @@ def test_killing_the_nav_ends_the_run_naming_it(router, short_profile, tmp_path)
         acks, sub = watch_acks(session, run_id, 'nav')
         fly = Fly(short_profile, tmp_path / 'k.mcap', '--connect', router, '--run-id', run_id)
         wait_until(lambda: acks and acks[-1] >= 2000, 60, 'the nav did not get going')
+        # in lockstep the consumers yield the CPU to the bench (fly.CONSUMER_NICE)
+        nices = {role: nice_of(pid) for role, pid in fly.pids.items()}
         os.kill(fly.pids['nav'], signal.SIGKILL)
         t_kill = time.monotonic()
         code, _, stderr = fly.wait(30)
@@ -213,6 +222,9 @@ def test_killing_the_nav_ends_the_run_naming_it(router, short_profile, tmp_path)
     # fly notices at once (it polls its children) and stops the others in order
     assert code != 0 and elapsed < 5.0, (code, elapsed)
     assert re.search(r'nav process \(pid \d+\) was killed by SIGKILL', stderr), stderr
+    base = os.nice(0)               # fly's, inherited from this process
+    slower = min(base + CONSUMER_NICE, 19)
+    assert nices == {'nav': slower, 'record': slower, 'bench': base}
     assert 'partial MCAP kept' in stderr
     # the recorder finished the file on SIGTERM: readable, with the run's first part
     log = read_run(tmp_path / 'k.mcap')
@@ -276,7 +288,12 @@ def test_fly_the_default_profile(tmp_path):
     assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
 
 
-def test_the_cpu_of_each_child_is_reported(short_profile, tmp_path):
+def test_spawned_children_fly_the_same_run_and_their_cpu_is_reported(short_profile, tmp_path,
+                                                                     monkeypatch):
+    # the launcher fly falls back to when its process has threads (gfbench.launch; the
+    # forked children's run is the rest of this file's, through the CLI)
+    monkeypatch.setattr(Forker, 'usable', staticmethod(lambda: False))
+
     def children_cpu_s():
         r = resource.getrusage(resource.RUSAGE_CHILDREN)
         return r.ru_utime + r.ru_stime
@@ -284,6 +301,9 @@ def test_the_cpu_of_each_child_is_reported(short_profile, tmp_path):
     result = fly(FlyOptions(short_profile.path, out=tmp_path / 'c.mcap', progress=False),
                  err=open(os.devnull, 'w'))
     assert result.ok, result.failure
+    assert not result.forked
+    # the same doubles as the offline pipeline, whichever way the processes were started
+    assert result.runlog.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
     # every role's figure, and nothing else's: the kernel's own account of the children
     # this process reaped is their sum (to its microsecond resolution)
     assert set(result.cpu_s) == {'nav', 'record', 'bench'}

@@ -1,4 +1,5 @@
 """--realtime: the bench keeps to the wall clock, the nav reports latency and deadlines."""
+import os
 import re
 import time
 
@@ -7,7 +8,7 @@ import pytest
 from bus_fixtures import client, router, write_profile  # noqa: F401
 from gfbench.bus import RunKeys
 from gfbench.realtime import Deadlines
-from test_fly import Fly
+from test_fly import Fly, nice_of, wait_until
 
 # 20 s of the c310-racetrack air start (its first turn starts at 60 s: straight and level)
 PROFILE_20S = '''\
@@ -73,8 +74,12 @@ def test_realtime_fly_keeps_to_the_wall_clock(router, tmp_path):
             RunKeys(run_id).stream('gps'), lambda s: fixes.append(time.monotonic()))
         fly = Fly(profile, tmp_path / 'rt.mcap', '--realtime', '--verbose', '--connect', router,
                   '--run-id', run_id)
+        wait_until(lambda: len(arrivals) > 100 and len(fly.pids) == 3, 60, 'no IMU samples')
+        # the nav's latency counts: no process yields to another, unlike in lockstep
+        nices = {role: nice_of(pid) for role, pid in fly.pids.items()}
         code, out, err = fly.wait(120)
     assert code == 0, err
+    assert set(nices.values()) == {os.nice(0)}       # fly's, inherited from this process
     # 20 s at 100 Hz: 2001 samples, 20.00 s of sim time from the first to the last
     assert len(arrivals) == 2001
     span = arrivals[-1] - arrivals[0]

@@ -1,0 +1,174 @@
+"""Starting `fly`'s child processes: forked from fly, sharing its imports, or spawned.
+
+A bus process imports numpy, zenoh, JSBSim or numba and our own modules before it does
+anything: 0.3-0.55 s of CPU each, ~1 s of a run's ~14 s for the three, on machines where a
+run is bound by total CPU (README, Performance). So when it safely can, fly imports the
+process modules once and forks each child from itself (a fork server, as the Python docs
+describe for gc.freeze); the child then runs the module's main() as `python -m` would.
+
+Forking is safe only while this process has a single thread: a fork keeps only the
+calling thread, and a library whose threads are gone (zenoh's runtime, once any session
+has been opened in the process) would hang in the child. So `Forker.usable()` asks the
+kernel how many threads there are, fly forks before it opens its own sessions, and a
+caller with threads (a test process that has used zenoh, a threaded program calling fly())
+gets spawned children (`python -m MODULE`) instead. Forked children wait for `release()`
+before they start: the router they connect to does not exist yet when they are made.
+
+Either way a child is its own session leader (a terminal's Ctrl-C reaches fly only), its
+stdin is a pipe from fly (the lifeline, gfbench.proc), its stdout /dev/null and its stderr
+a pipe to fly; and it may be given a lower priority than fly (lower_priority: how fly lets
+the bench, a lockstep run's critical path, go first).
+"""
+import gc
+import importlib
+import os
+import signal
+import sys
+import traceback
+from dataclasses import dataclass
+
+from .proc import EXIT_FAILED
+
+GO = b'g'           # what a forked child waits for on its stdin before it runs
+MAX_NICE = 19
+
+
+@dataclass(frozen=True)
+class Launched:
+    pid: int
+    stdin: int          # fd of the write end of the child's stdin; closing it ends the child
+    stderr: object      # the read end of the child's stderr (a binary file)
+
+
+def spawn(module, argv, env, nice=0):
+    """`python -m module argv...` in a new session, environment env, its nice value nice
+    above this process's."""
+    stdin_r, stdin_w = os.pipe()
+    err_r, err_w = os.pipe()
+    null = os.open(os.devnull, os.O_WRONLY)
+    try:
+        # (os.pipe's fds are not inherited by other children: only the dup2'ed copies are)
+        pid = os.posix_spawn(sys.executable, [sys.executable, '-m', module, *argv], env,
+                             file_actions=[(os.POSIX_SPAWN_DUP2, stdin_r, 0),
+                                           (os.POSIX_SPAWN_DUP2, null, 1),
+                                           (os.POSIX_SPAWN_DUP2, err_w, 2)],
+                             setsid=True)
+    except BaseException:
+        os.close(stdin_w)
+        os.close(err_r)
+        raise
+    finally:
+        for fd in (stdin_r, err_w, null):
+            os.close(fd)
+    if nice:
+        lower_priority(pid, nice)
+    return Launched(pid, stdin_w, os.fdopen(err_r, 'rb'))
+
+
+class Forker:
+    """Children forked from this process, which imports their modules once for all."""
+
+    def __init__(self, modules):
+        for m in modules:
+            importlib.import_module(m)
+        self._parent_fds = []       # this process's ends of the children's pipes
+        # long-lived objects out of the collector's reach while forking: a child's first
+        # collection would otherwise write to (and so copy) every page they are on
+        gc.freeze()
+
+    @staticmethod
+    def usable():
+        """True if this process can fork children safely: one thread, on an OS with fork."""
+        try:
+            return hasattr(os, 'fork') and len(os.listdir('/proc/self/task')) == 1
+        except OSError:             # no /proc: no way to be sure
+            return False
+
+    def fork(self, module, argv, name, nice=0):
+        """A child that will run module.main(argv) once released, its nice value nice above
+        this process's; name is its process name (as ps and top show it; the command line
+        stays this one's)."""
+        stdin_r, stdin_w = os.pipe()
+        err_r, err_w = os.pipe()
+        for f in (sys.stdout, sys.stderr):
+            f.flush()               # or the child would write what is buffered here again
+        pid = os.fork()
+        if pid == 0:
+            self._child(module, argv, name, nice, stdin_r, err_w,
+                        [stdin_w, err_r, *self._parent_fds])
+        os.close(stdin_r)
+        os.close(err_w)
+        self._parent_fds += [stdin_w, err_r]
+        return Launched(pid, stdin_w, os.fdopen(err_r, 'rb'))
+
+    def done(self):
+        """Every child is forked: this process may start threads and open sessions again."""
+        gc.unfreeze()
+
+    @staticmethod
+    def _child(module, argv, name, nice, stdin_r, err_w, inherited):
+        """The child's side of fork(): never returns."""
+        status = EXIT_FAILED
+        try:
+            os.setsid()
+            if nice:
+                lower_priority(os.getpid(), nice)     # here: its session is new only now
+            # the other children's pipe ends: held here, a child's stdin would not reach end
+            # of file when fly dies
+            for fd in inherited:
+                os.close(fd)
+            null = os.open(os.devnull, os.O_WRONLY)
+            for fd, target in ((stdin_r, 0), (null, 1), (err_w, 2)):
+                os.dup2(fd, target)
+                os.close(fd)
+            # fresh standard streams: the parent's may be a caller's (a test's capture)
+            sys.stdin = open(0, closefd=False)
+            sys.stdout = open(1, 'w', closefd=False)
+            sys.stderr = open(2, 'w', buffering=1, closefd=False)
+            # what `python -m` starts with, not what fly set for itself
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            gc.unfreeze()
+            try:
+                with open('/proc/self/comm', 'w') as f:
+                    f.write(name[:15])
+            except OSError:
+                pass
+            if os.read(0, len(GO)) != GO:
+                os._exit(EXIT_FAILED)       # fly went away before the run began
+            status = sys.modules[module].main(argv)
+        except SystemExit as e:             # argparse, or a main() that exits
+            status = e.code if isinstance(e.code, int) else EXIT_FAILED
+        except BaseException:
+            traceback.print_exc()
+        finally:
+            try:
+                sys.stdout.flush()
+                sys.stderr.flush()
+            finally:
+                os._exit(int(status or 0))      # never back into the parent's code
+
+
+def lower_priority(pid, by):
+    """Raise the nice value of a child that leads its own session `by` above this
+    process's, for the threads it starts from now on; and where the kernel schedules by
+    session (autogroup), which is then what counts between processes, its session's too."""
+    nice = min(os.getpriority(os.PRIO_PROCESS, 0) + by, MAX_NICE)
+    try:
+        os.setpriority(os.PRIO_PROCESS, pid, nice)
+        if os.getsid(pid) == pid:           # never the session of the process starting it
+            with open(f'/proc/{pid}/autogroup', 'w') as f:
+                f.write(str(nice))
+    except ProcessLookupError:      # it has exited already: its supervisor will see why
+        pass
+    except OSError:                 # no autogroup: the process's nice is what counts
+        pass
+
+
+def release(launched):
+    """Let a forked child begin (it waits for this on its stdin); False if it is gone."""
+    try:
+        os.write(launched.stdin, GO)
+        return True
+    except BrokenPipeError:
+        return False
