@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from bench.profile import GRADES, load_profile
+from bench.truth import CHUNK_SAMPLES
 from gfbench import control, flow
 from gfbench.bus import declare_publisher
 from gfbench.env import env
@@ -36,6 +37,10 @@ DEFAULT_TRUTH_RATE_HZ = 10.0    # the nav's output rate: every nav state has its
 # subscriber tens of microseconds, whatever its size; fewer, larger ones are what keeps
 # `fly` near JSBSim's own speed (make bench).
 BATCH_TRUTH_INTERVALS = 5
+# Samples per piece of the flight in real time: the bench makes a piece between two paced
+# samples, which are late by the time it takes (2000, the lockstep size: up to 130 ms;
+# 100: a few ms).
+REALTIME_PIECE_SAMPLES = 100
 # How far the bench flies before its consumers are here (then it waits): enough for their
 # start-up (~1 s, ~30,000 samples at JSBSim's pace), bounded in memory (~10 MB).
 FLY_AHEAD_SAMPLES = 30_000
@@ -90,7 +95,8 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
     every = truth_every(profile, opts.truth_rate_hz)
     batch = batch_size(opts, every)
     cfg = nav_config(profile, opts.grade, opts.mode)
-    sensors = SensorStream(profile, opts.seed, opts.grade, cfg)
+    sensors = SensorStream(profile, opts.seed, opts.grade, cfg,
+                           REALTIME_PIECE_SAMPLES if opts.realtime else CHUNK_SAMPLES)
     out = _Streams(session, keys)
     control_pub = declare_publisher(session, keys.control)
     credits = flow.Credits(session, keys, opts.consumers, opts.window)

@@ -84,7 +84,10 @@ class FlightError(RuntimeError):
     pass
 
 
-CHUNK_SAMPLES = 500        # records per piece of fly_chunks: what a consumer waits for first
+# Records per piece of fly_chunks. The numbers do not depend on it (tests/test_sensors.py);
+# larger pieces spread numpy's per-call cost over more samples (500 -> 2000: -0.2 s of CPU
+# on an 84,000-sample run), smaller ones are ready sooner (the bench's real time pieces).
+CHUNK_SAMPLES = 2000
 
 
 def fly(profile):
@@ -99,9 +102,9 @@ def n_samples(profile):
 
 def fly_chunks(profile, chunk=CHUNK_SAMPLES):
     """The same truth as fly(), in consecutive TRUTH_DTYPE pieces of `chunk` records, each
-    yielded as soon as it is flown (so a consumer can work while JSBSim flies on). The
-    pieces are always cut the same way, and fly() is their concatenation: whoever consumes
-    the truth piecewise or whole sees the same numbers."""
+    yielded as soon as it is flown (so a consumer can work while JSBSim flies on). fly() is
+    their concatenation, and the numbers are the same whatever the piece size: whoever
+    consumes the truth piecewise or whole sees the same bits."""
     fdm, pilot, start = _start(profile)
     n_sub = round(profile.sim_rate_hz / profile.imu.rate_hz)
     prev = None

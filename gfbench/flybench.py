@@ -2,20 +2,28 @@
 the same rate, each fly right after its bare stepping (target from the issue: fly <= 2x
 bare JSBSim).
 
+Each fly runs as a command of its own (`python -m gfbench.flybench PROFILE SEED OUT`: what
+`gfbench fly --json` does, in a fresh interpreter, printing its figures instead of the
+score), timed from outside: the interpreter's start and fly's imports count, as they do
+for a user, and fly starts its children as the command does (forked: gfbench.launch; in
+this process, with the zenoh threads of an earlier round, it could only spawn them).
+
 measure() returns the figures; fly_wall_time(profile) gives them as rows in the form
 gfbench.benchmarks' BENCHMARKS use.
 """
 import io
+import json
 import os
 import resource
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 from bench.truth import bare_stepping_s
-
-from . import score
-from .fly import FlyOptions, fly
+from gfbench import score
+from gfbench.fly import FlyOptions, fly
 
 TARGET_RATIO = 2.0
 
@@ -32,39 +40,58 @@ def measure(profile, seed=1, rounds=3):
 def _round(profile, seed):
     bare = bare_stepping_s(profile)
     with tempfile.TemporaryDirectory(prefix='gfbench-flybench-') as tmp:
-        cpu0 = _cpu_s()
+        cpu0 = _cpu_s(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
-        result = fly(FlyOptions(profile.path, seed, out=Path(tmp) / 'run.mcap', progress=False),
-                     err=io.StringIO())
-        if not result.ok:
-            raise RuntimeError(f"fly {profile.name} seed {seed} failed: {result.failure}")
-        score.score(result.runlog)
+        out = subprocess.run([sys.executable, '-m', 'gfbench.flybench', profile.path,
+                              str(seed), str(Path(tmp) / 'run.mcap')],
+                             capture_output=True, text=True)
         total = time.perf_counter() - t0
-        cpu = [b - a for a, b in zip(cpu0, _cpu_s())]
-    n = result.runlog.messages['published']
+        cpu = _cpu_s(resource.RUSAGE_CHILDREN) - cpu0
+    if out.returncode != 0:
+        raise RuntimeError(f"fly {profile.name} seed {seed} failed: {out.stderr[-2000:]}")
+    m = json.loads(out.stdout)
     # the whole command's work: the run, reading its MCAP back and scoring it; and the CPU
     # it took (a run is CPU-bound when that nears wall time x cores)
-    return {'profile': profile.name, 'seed': seed, 'fly_s': total, 'run_s': result.wall_s,
-            'bare_jsbsim_s': bare, 'ratio': total / bare, 'target_ratio': TARGET_RATIO,
-            'messages': n, 'messages_per_s': n / result.wall_s,
-            'imu_samples': result.runlog.imu_count, 'cpu_children_s': cpu[0],
-            'cpu_fly_s': cpu[1], 'cpu_s': result.cpu_s, 'cores': os.cpu_count()}
+    return {**m, 'profile': profile.name, 'seed': seed, 'fly_s': total, 'bare_jsbsim_s': bare,
+            'ratio': total / bare, 'target_ratio': TARGET_RATIO, 'cpu_total_s': cpu,
+            'cores': os.cpu_count()}
 
 
-def _cpu_s():
-    """(CPU seconds of the waited-for child processes, of this one: its router included)."""
-    kids, me = (resource.getrusage(who) for who in (resource.RUSAGE_CHILDREN,
-                                                     resource.RUSAGE_SELF))
-    return kids.ru_utime + kids.ru_stime, me.ru_utime + me.ru_stime
+def _cpu_s(who):
+    r = resource.getrusage(who)
+    return r.ru_utime + r.ru_stime
 
 
 def fly_wall_time(profile):
     m = measure(profile)
-    return [("gfbench fly (bus, 4 processes)",
-             f"{m['fly_s']:.1f} s (run {m['run_s']:.1f} s + log read and score), "
+    started = "forked from fly" if m['forked'] else "spawned (fly had threads: gfbench.launch)"
+    return [(f"gfbench fly (bus, 4 processes, children {started})",
+             f"{m['fly_s']:.1f} s (run {m['run_s']:.1f} s + start, log read and score), "
              f"{m['messages_per_s']:,.0f} msg/s, CPU "
              + ', '.join(f"{role} {s:.1f} s" for role, s in m['cpu_s'].items())
-             + f" + {m['cpu_fly_s']:.1f} s in fly (router, read-back) on {m['cores']} cores",
+             + f" + {m['cpu_fly_s']:.1f} s in fly (imports, router, read-back) = "
+               f"{m['cpu_total_s']:.1f} s on {m['cores']} cores",
              f"bare JSBSim {m['bare_jsbsim_s']:.1f} s",
              f"ratio {m['ratio']:.2f} (median of {', '.join(f'{r:.2f}' for r in m['ratios'])}), "
              f"target <= {TARGET_RATIO:g}")]
+
+
+def main(argv=None):
+    """One fly of measure()'s: PROFILE SEED OUT.mcap; its figures as JSON on stdout."""
+    profile, seed, out = sys.argv[1:] if argv is None else argv
+    result = fly(FlyOptions(profile, int(seed), out=Path(out), progress=False),
+                 err=io.StringIO())
+    if not result.ok:
+        print(f"fly failed: {result.failure}", file=sys.stderr)
+        return 1
+    score.score(result.runlog)
+    n = result.runlog.messages['published']
+    print(json.dumps({'run_s': result.wall_s, 'messages': n,
+                      'messages_per_s': n / result.wall_s, 'imu_samples': result.runlog.imu_count,
+                      'cpu_s': result.cpu_s, 'cpu_fly_s': _cpu_s(resource.RUSAGE_SELF),
+                      'forked': result.forked}))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

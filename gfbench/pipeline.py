@@ -80,17 +80,18 @@ def clear_truth_cache():
     _TRUTH_CACHE.clear()
 
 
-def truth_chunks(profile):
-    """The truth in bench.truth.fly_chunks' pieces: cut from the cache when this process has
-    flown the profile already, else flown now piece by piece (and cached when complete)."""
+def truth_chunks(profile, piece=CHUNK_SAMPLES):
+    """The truth in bench.truth.fly_chunks' pieces of `piece` samples: cut from the cache
+    when this process has flown the profile already, else flown now piece by piece (and
+    cached when complete)."""
     key = _truth_key(profile)
     if key in _TRUTH_CACHE:
         truth = _TRUTH_CACHE[key]
-        for k0 in range(0, len(truth), CHUNK_SAMPLES):
-            yield truth[k0:k0 + CHUNK_SAMPLES]
+        for k0 in range(0, len(truth), piece):
+            yield truth[k0:k0 + piece]
         return
     parts = []
-    for part in fly_chunks(profile, CHUNK_SAMPLES):
+    for part in fly_chunks(profile, piece):
         parts.append(part)
         yield part
     _TRUTH_CACHE[key] = np.concatenate(parts)
@@ -107,14 +108,14 @@ def nav_config(profile, grade=None, mode=None):
 
 
 class SensorStream:
-    """The truth and sensor outputs of one (profile, seed), made piece by piece as JSBSim
-    flies (iterate: SensorChunks in order). Independent random streams per source, every
-    error drawn up front, and the pieces always cut the same way, so the outputs are the
-    same bits however they are consumed. `start` (GroundStart or AirStart) is known once
-    the first chunk is out."""
+    """The truth and sensor outputs of one (profile, seed), made in pieces of `piece`
+    samples as JSBSim flies (iterate: SensorChunks in order). Independent random streams
+    per source and every error drawn up front, so the outputs are the same bits whatever
+    the piece size and however they are consumed. `start` (GroundStart or AirStart) is
+    known once the first chunk is out."""
 
-    def __init__(self, profile, seed, grade=None, cfg=None):
-        self.profile, self.seed = profile, seed
+    def __init__(self, profile, seed, grade=None, cfg=None, piece=CHUNK_SAMPLES):
+        self.profile, self.seed, self.piece = profile, seed, piece
         self.grade = grade or profile.imu.grade
         self.cfg = cfg or nav_config(profile, self.grade)
         rng_imu, rng_gps, self.rng_init = (np.random.default_rng(s) for s in
@@ -132,7 +133,7 @@ class SensorStream:
 
     def __iter__(self):
         held, k0, prev = [], 0, None
-        for truth in truth_chunks(self.profile):
+        for truth in truth_chunks(self.profile, self.piece):
             held.append(self._chunk(truth, k0, prev))
             k0, prev = k0 + len(truth), truth[-1]
             if self.start is None:          # an air start waits for its first fix

@@ -26,6 +26,14 @@ def monomials(omega):
     return np.stack([w[..., i] * w[..., j] for i, j in _MONOMIAL_PAIRS], -1)
 
 
+def _times_transpose(X, M):
+    """X @ M.T for X (..., k), M (m, k), as k elementwise products and sums."""
+    out = X[..., :1] * M[:, 0]
+    for j in range(1, M.shape[1]):
+        out = out + X[..., j:j + 1] * M[:, j]
+    return out
+
+
 @dataclass(frozen=True)
 class AccelArray:
     """r_m: (m, 3) sensor positions (m); axes: (m, 3) unit sensing axes, both in b."""
@@ -92,9 +100,11 @@ class AccelArray:
         return -self.P_w @ self.quad
 
     def measure(self, f_b, omega_dot, omega):
-        """Ideal outputs A (..., m) for body quantities (..., 3)."""
+        """Ideal outputs A (..., m) for body quantities (..., 3). Each row's sums are formed
+        term by term, in one order whatever the number of rows (a matrix product's rounding
+        depends on it), so outputs made in pieces of any size are the same bits."""
         lin = np.concatenate([np.asarray(f_b, float), np.asarray(omega_dot, float)], -1)
-        return lin @ self.design.T + monomials(omega) @ self.quad.T
+        return _times_transpose(lin, self.design) + _times_transpose(monomials(omega), self.quad)
 
     def solve(self, A, omega):
         """(f_b, omega_dot) from outputs A (..., m) and the rate omega (..., 3)."""

@@ -4,7 +4,9 @@ import pytest
 
 from bench.profile import DEFAULT_PROFILE, load_profile
 from bench.sensors import GpsReceiver, gauss_markov, gps_fixes, ideal_outputs, imu_outputs
-from gfbench.pipeline import truth_of
+from bench.truth import fly_chunks
+from bus_fixtures import short_profile  # noqa: F401
+from gfbench.pipeline import SensorStream, truth_of
 from nav import earth
 from nav.accel_array import cube
 from nav.mechanisation import Strapdown
@@ -18,6 +20,29 @@ RATE = 100.0
 @pytest.fixture(scope="module")
 def default_truth():
     return truth_of(load_profile(DEFAULT_PROFILE))
+
+
+@pytest.fixture(scope="module")
+def pieces_reference(short_profile):
+    """The short profile's truth and sensor outputs (seed 5) in the default pieces."""
+    stream = list(SensorStream(short_profile, 5))
+    return {name: np.concatenate([getattr(c, name) for c in stream])
+            for name in ('truth', 'imu', 'gps', 'lumped_bias')}
+
+
+@pytest.mark.parametrize('piece', [3, 5, 100, 9001])
+def test_the_flight_and_its_sensors_do_not_depend_on_the_piece_size(short_profile,
+                                                                    pieces_reference, piece):
+    # the bench makes a run in pieces, large in lockstep and small in real time, and must
+    # give the bits of the offline pipeline whatever their size (9001: the whole flight;
+    # a matrix product's rounding differed from 2000-row pieces in 3- and 5-row ones)
+    truth = np.concatenate(list(fly_chunks(short_profile, piece)))
+    assert truth.tobytes() == pieces_reference['truth'].tobytes()
+    stream = list(SensorStream(short_profile, 5, piece=piece))
+    assert {len(c.truth) for c in stream[:-1]} == {piece} or len(stream) == 1
+    for name in ('imu', 'gps', 'lumped_bias'):
+        got = np.concatenate([getattr(c, name) for c in stream])
+        assert got.tobytes() == pieces_reference[name].tobytes(), name
 
 
 def synthetic_truth(n):
