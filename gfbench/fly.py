@@ -2,7 +2,7 @@
 
 Starts a zenoh router inside this process (or uses --connect ENDPOINT), then the nav, the
 recorder and the bench as child processes on a fresh run id (forked from this process,
-which has imported their modules for them, or spawned: gfbench.launch), shows their
+sharing its imports, or spawned: gfbench.launch), shows their
 progress, waits for the end of the run, and prints the score (gfbench.score) and the MCAP
 path.
 
@@ -116,7 +116,7 @@ def fly(opts: FlyOptions, err=sys.stderr):
     progress = _Progress(err, opts)
     children, router, forker = [], None, None
     try:
-        forker = Forker(PROCESS_MODULES.values()) if Forker.usable() else None
+        forker = Forker() if Forker.usable() else None
         if forker:
             # all forked before this process opens a session: zenoh's threads must not
             # exist when it forks; they wait to be released

@@ -1,10 +1,11 @@
 """Starting `fly`'s child processes: forked from fly, sharing its imports, or spawned.
 
-A bus process imports numpy, zenoh, JSBSim or numba and our own modules before it does
-anything: 0.3-0.55 s of CPU each, ~1 s of a run's ~14 s for the three, on machines where a
-run is bound by total CPU (README, Performance). So when it safely can, fly imports the
-process modules once and forks each child from itself (a fork server, as the Python docs
-describe for gc.freeze); the child then runs the module's main() as `python -m` would.
+A bus process imports numpy, zenoh, JSBSim, pymavlink's dialect and our own modules before
+it does anything: 0.3-0.55 s of CPU each, ~1 s of a run's ~13 s for the three, on machines
+where a run is bound by total CPU (README, Performance). fly has imported most of that
+itself, so when it safely can it forks each child from itself (a fork server, as the Python
+docs describe for gc.freeze); the child imports only what is its own (the nav: numba and
+the filter) and runs its module's main() as `python -m` would.
 
 Forking is safe only while this process has a single thread: a fork keeps only the
 calling thread, and a library whose threads are gone (zenoh's runtime, once any session
@@ -66,11 +67,9 @@ def spawn(module, argv, env, nice=0):
 
 
 class Forker:
-    """Children forked from this process, which imports their modules once for all."""
+    """Children forked from this process, sharing what it has imported."""
 
-    def __init__(self, modules):
-        for m in modules:
-            importlib.import_module(m)
+    def __init__(self):
         self._parent_fds = []       # this process's ends of the children's pipes
         # long-lived objects out of the collector's reach while forking: a child's first
         # collection would otherwise write to (and so copy) every page they are on
@@ -134,9 +133,10 @@ class Forker:
                     f.write(name[:15])
             except OSError:
                 pass
+            main = importlib.import_module(module).main     # while fly opens the router
             if os.read(0, len(GO)) != GO:
                 os._exit(EXIT_FAILED)       # fly went away before the run began
-            status = sys.modules[module].main(argv)
+            status = main(argv)
         except SystemExit as e:             # argparse, or a main() that exits
             status = e.code if isinstance(e.code, int) else EXIT_FAILED
         except BaseException:

@@ -37,7 +37,7 @@ def test_a_forked_child_runs_its_main_once_released_as_python_m_would():
     r = scenario("""
         # this process's own SIGTERM handler (fly sets one): the child must not keep it
         signal.signal(signal.SIGTERM, lambda *_: None)
-        f = Forker(['launch_child'])
+        f = Forker()
         c = f.fork('launch_child', ['report', '3'], 'gfb-test-report', nice=7)
         f.done()
         time.sleep(0.3)
@@ -91,7 +91,7 @@ def test_each_child_holds_only_its_own_lifeline():
     # closes that, a's stdin would not reach its end of file while b lives, and a child
     # would outlive a fly that died
     r = scenario("""
-        f = Forker(['launch_child'])
+        f = Forker()
         a = f.fork('launch_child', ['lifeline'], 'gfb-test-a')
         b = f.fork('launch_child', ['lifeline'], 'gfb-test-b')
         f.done()
@@ -111,7 +111,7 @@ def test_each_child_holds_only_its_own_lifeline():
 def test_a_child_never_released_exits_without_running():
     # fly failed (its router would not open) after forking: closing the pipes ends them
     r = scenario("""
-        f = Forker(['launch_child'])
+        f = Forker()
         c = f.fork('launch_child', ['report', '0'], 'gfb-test-never')
         f.done()
         os.close(c.stdin)
@@ -122,7 +122,7 @@ def test_a_child_never_released_exits_without_running():
 
 def test_a_child_that_raises_or_exits_gives_its_status_and_says_why():
     r = scenario("""
-        f = Forker(['launch_child'])
+        f = Forker()
         c = [f.fork('launch_child', argv, 'gfb-test-fail') for argv in (['raise'], ['exit', '2'])]
         f.done()
         out = {}
