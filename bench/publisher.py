@@ -143,12 +143,15 @@ def bus_batches(chunks, every, batch, paced=False):
     one bus sample each; due_s is the sim time at which it may go out (a fix: when it is
     available; an IMU batch: its last sample's time; truth: its own). GPS fixes go out
     together before the IMU batch that first needs them, or one by one when paced."""
-    fixes, n_gps, n_truth = None, 0, 0
+    fixes, wire_fixes, n_gps, n_truth = None, None, 0, 0
     for chunk in chunks:
         fixes = chunk.gps if fixes is None else np.concatenate([fixes, chunk.gps])
+        wire = gps_records(chunk.gps)
+        wire_fixes = wire if wire_fixes is None else np.concatenate([wire_fixes, wire])
         t = chunk.truth['t_s']
         before = gps_before(t, fixes['t_avail_s'])
-        # the wire records of the whole piece at once, then cut into bus samples
+        # the wire records of the whole piece at once (its fixes' above), then cut into bus
+        # samples
         imu = imu_records(chunk.k0, t, chunk.imu, before)
         k_truth = np.flatnonzero((chunk.k0 + np.arange(len(t))) % every == 0)
         truth = chunk.truth[k_truth]
@@ -156,11 +159,11 @@ def bus_batches(chunks, every, batch, paced=False):
         n_truth += len(truth)
         for i in range(0, len(t), batch):
             j = slice(i, i + batch)
-            due = fixes[n_gps:before[j][-1]]
-            for part in ([due[n:n + 1] for n in range(len(due))] if paced else [due]):
-                if len(part):
-                    yield 'gps', gps_records(part), float(part['t_avail_s'][0])
-            n_gps += len(due)
+            due = range(n_gps, before[j][-1])
+            for part in ([slice(n, n + 1) for n in due] if paced else [slice(due.start, due.stop)]):
+                if part.stop > part.start:
+                    yield 'gps', wire_fixes[part], float(fixes['t_avail_s'][part.start])
+            n_gps = due.stop
             yield 'imu', imu[j], float(t[j][-1])
             m = slice(*np.searchsorted(k_truth, [i, i + batch]))
             if m.stop > m.start:
