@@ -137,8 +137,12 @@ class Forker:
             if os.read(0, len(GO)) != GO:
                 os._exit(EXIT_FAILED)       # fly went away before the run began
             status = main(argv)
-        except SystemExit as e:             # argparse, or a main() that exits
-            status = e.code if isinstance(e.code, int) else EXIT_FAILED
+        except SystemExit as e:             # argparse, or a main() that exits: as Python would
+            if e.code is None or isinstance(e.code, int):
+                status = e.code
+            else:
+                print(e.code, file=sys.stderr)
+                status = EXIT_FAILED
         except BaseException:
             traceback.print_exc()
         finally:

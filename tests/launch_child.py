@@ -3,7 +3,7 @@
   report STATUS   write, as JSON on stderr, how the process finds itself; exit STATUS
   lifeline        read stdin to its end of file, then exit 0
   raise           raise an exception
-  exit STATUS     raise SystemExit(STATUS)
+  exit STATUS     raise SystemExit(STATUS): a number, or a message (exit 1, it on stderr)
 """
 import json
 import os
@@ -32,7 +32,7 @@ def main(argv):
     if what == 'raise':
         raise RuntimeError("launch_child was told to raise")
     if what == 'exit':
-        sys.exit(int(argv[1]))
+        sys.exit(int(argv[1]) if argv[1].isdigit() else argv[1])
     raise ValueError(f"launch_child: unknown behaviour {what!r}")
 
 

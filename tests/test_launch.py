@@ -123,17 +123,20 @@ def test_a_child_never_released_exits_without_running():
 def test_a_child_that_raises_or_exits_gives_its_status_and_says_why():
     r = scenario("""
         f = Forker()
-        c = [f.fork('launch_child', argv, 'gfb-test-fail') for argv in (['raise'], ['exit', '2'])]
+        argvs = {'raise': ['raise'], 'exit': ['exit', '2'], 'message': ['exit', 'gave up']}
+        c = [f.fork('launch_child', argv, 'gfb-test-fail') for argv in argvs.values()]
         f.done()
         out = {}
-        for name, child in zip(('raise', 'exit'), c):
+        for name, child in zip(argvs, c):
             release(child)
             out[name] = [status(child), child.stderr.read().decode()]
         print(json.dumps(out))
     """)
     assert r['raise'][0] == EXIT_FAILED
     assert 'RuntimeError: launch_child was told to raise' in r['raise'][1]
+    # SystemExit as the interpreter treats it: a status, or a message on stderr and 1
     assert r['exit'] == [2, '']
+    assert r['message'] == [EXIT_FAILED, 'gave up\n']
 
 
 def test_forking_is_refused_while_the_process_has_threads():
