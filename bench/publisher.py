@@ -10,11 +10,13 @@ the nav restores the offline order whatever the batching or the bus does; each f
 published before the batch holding the first sample that needs it. Truth goes out with
 the batch of its sample, every truth_every samples (GF_TRUTH for scoring,
 HIL_STATE_QUATERNION for MAVLink tools). The consumers named in the start document must
-join before anything is sent, and ack their progress (gfbench.flow): the bench waits for
-them, and for every consumer to have all of the run before it leaves.
+join before anything is sent, and ack their progress (gfbench.flow): while they start up,
+or while one is a window behind, JSBSim flies on (up to FLY_AHEAD_SAMPLES ahead of the
+bus) before the bench waits for them; and it waits for every consumer to have all of the
+run before it leaves.
 """
 import argparse
-from itertools import chain
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,8 +43,8 @@ BATCH_TRUTH_INTERVALS = 5
 # samples, which are late by the time it takes (2000, the lockstep size: up to 130 ms;
 # 100: a few ms).
 REALTIME_PIECE_SAMPLES = 100
-# How far the bench flies before its consumers are here (then it waits): enough for their
-# start-up (~1 s, ~30,000 samples at JSBSim's pace), bounded in memory (~10 MB).
+# How far the bench flies ahead of what its consumers have taken (then it waits): enough for
+# their start-up (~1 s, ~30,000 samples at JSBSim's pace), bounded in memory (~10 MB).
 FLY_AHEAD_SAMPLES = 30_000
 
 
@@ -101,18 +103,13 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
     control_pub = declare_publisher(session, keys.control)
     credits = flow.Credits(session, keys, opts.consumers, opts.window)
     token = session.liveliness().declare_token(keys.alive('bench'))
-    chunks = iter(sensors)
+    flight = _Flight(iter(sensors))
     try:
-        # fly on while the consumers start up (their imports take as long as JSBSim's first
-        # pieces); nothing goes out before they are here. An air start is known from the
-        # first piece on.
-        flown = [next(chunks)]
-        while not credits.consumers_here() and \
-                flown[-1].k0 + len(flown[-1].truth) < FLY_AHEAD_SAMPLES:
-            chunk = next(chunks, None)
-            if chunk is None:
-                break
-            flown.append(chunk)
+        # fly on while the consumers start up; nothing goes out before they are here. An
+        # air start is known from the first piece on.
+        flight.fly()
+        while not credits.consumers_here() and flight.fly():
+            pass
         credits.wait_for_consumers(log=log)
         doc = control.start_document(keys.run_id, sensors, cfg.mode, every, opts.window,
                                      opts.consumers)
@@ -121,10 +118,15 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
             doc['realtime'] = pacer.document()
         control_pub.put(control.encode(doc))
         t_end = None
-        for name, records, due_s in bus_batches(chain(flown, chunks), every, batch,
+        for name, records, due_s in bus_batches(iter(flight), every, batch,
                                                 paced=pacer is not None):
             if name == 'imu':
-                credits.wait(int(records['seq'][-1]))
+                k = int(records['seq'][-1])
+                # a consumer a window behind (the nav loading its kernels, say): fly on
+                # meanwhile, not in real time (a piece made now makes the next samples late)
+                while pacer is None and not credits.allows(k) and flight.fly():
+                    pass
+                credits.wait(k)
                 t_end = float(records['t_s'][-1])
             if pacer:
                 pacer.wait(due_s)
@@ -136,6 +138,33 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
     finally:
         token.undeclare()
         credits.close()
+
+
+class _Flight:
+    """The flight's pieces (SensorChunks) as the bus takes them, flown ahead of it on
+    request (fly()) by up to FLY_AHEAD_SAMPLES: JSBSim need not wait for the consumers."""
+
+    def __init__(self, chunks):
+        self._chunks, self._ahead, self._samples_ahead = chunks, deque(), 0
+        self._landed = False
+
+    def fly(self):
+        """Fly one more piece; False if FLY_AHEAD_SAMPLES are waiting or the flight is over."""
+        if self._landed or self._samples_ahead >= FLY_AHEAD_SAMPLES:
+            return False
+        chunk = next(self._chunks, None)
+        if chunk is None:
+            self._landed = True
+            return False
+        self._ahead.append(chunk)
+        self._samples_ahead += len(chunk.truth)
+        return True
+
+    def __iter__(self):
+        while self._ahead or self.fly():
+            chunk = self._ahead.popleft()
+            self._samples_ahead -= len(chunk.truth)
+            yield chunk
 
 
 def bus_batches(chunks, every, batch, paced=False):

@@ -123,9 +123,13 @@ class Credits:
     def wait_for_consumers(self, log=None):
         self.presence.wait_for(self.consumers, log)
 
+    def allows(self, k):
+        """True if sample k may be published now."""
+        return k - min(self.acked.values(), default=k) < self.window
+
     def wait(self, k):
         """Return once sample k may be published."""
-        self._wait_until(lambda: k - min(self.acked.values(), default=k) < self.window)
+        self._wait_until(lambda: self.allows(k))
 
     def wait_done(self):
         """Return once every consumer is done with the run (so it has all it will get)."""

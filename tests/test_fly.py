@@ -155,7 +155,7 @@ def test_a_window_below_the_ack_interval_does_not_stall(short_profile, tmp_path)
 def test_a_flight_that_fails_mid_run_names_the_bench_and_keeps_the_log(tmp_path):
     # the flight streams: a stall is found while the run is already on the bus (the c310,
     # power off and told to climb, stalls some seconds later; tests/test_truth.py). Late
-    # enough in the flight: the bench flies up to FLY_AHEAD_SAMPLES before anyone is there.
+    # enough in the flight: the bench flies up to FLY_AHEAD_SAMPLES ahead of the bus.
     t_stall = FLY_AHEAD_SAMPLES / 100 + 60
     profile = air_start(tmp_path, 'stall', [(0, 'heading_deg', 0), (0, 'altitude_m', 1500),
                                             (t_stall, 'throttle', 0),
