@@ -3,10 +3,12 @@ loopback router, as the processes run them."""
 import json
 import threading
 import time
+from types import SimpleNamespace
 
 import pytest
 
-from bench.publisher import BenchOptions, publish_run
+from bench import publisher
+from bench.publisher import BenchOptions, _Flight, publish_run
 from bus_fixtures import Worker, client, offline, router, short_profile  # noqa: F401
 from gfbench import control
 from gfbench.bus import RunKeys, declare_publisher
@@ -114,6 +116,28 @@ def test_the_bench_never_runs_more_than_a_window_ahead(router, short_profile):
     # and the bench does run ahead up to the window (acks come every 50 samples, and
     # batches of 10 end on every 10th sample, so a lead within 50 of it is reached)
     assert max(lead) >= window - 50
+
+
+def test_the_flight_flies_ahead_of_the_bus_on_request_up_to_its_bound(monkeypatch):
+    # publish_run asks for more flight while its consumers start up or a window is full:
+    # JSBSim works instead of waiting, but never more than FLY_AHEAD_SAMPLES ahead
+    monkeypatch.setattr(publisher, 'FLY_AHEAD_SAMPLES', 25)
+    flown = []
+
+    def pieces():
+        for k0 in range(0, 60, 10):
+            flown.append(k0)
+            yield SimpleNamespace(k0=k0, truth=range(10))
+    flight = _Flight(pieces())
+    # three pieces of 10 flown ahead: 30 >= 25 waiting, so no fourth
+    assert [flight.fly() for _ in range(4)] == [True, True, True, False]
+    taken = iter(flight)
+    # the bus takes the first piece from those flown, without flying; then there is room
+    assert next(taken).k0 == 0 and flown == [0, 10, 20]
+    assert flight.fly() and flown == [0, 10, 20, 30]
+    # the rest in order, each once, flown when needed; then the flight is over
+    assert [c.k0 for c in taken] == [10, 20, 30, 40, 50] and flown == [0, 10, 20, 30, 40, 50]
+    assert not flight.fly()
 
 
 def test_the_bench_stops_when_a_consumer_leaves(router, short_profile):
