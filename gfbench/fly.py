@@ -218,11 +218,14 @@ class _Child:
         """The exit status, None while it runs. Reaped here (wait4) for the CPU the child
         used, which `make bench` reports per process."""
         if self.returncode is None:
-            pid, status, usage = os.wait4(self.pid, os.WNOHANG)
-            if pid:
-                self.returncode = os.waitstatus_to_exitcode(status)
-                self.cpu_s = usage.ru_utime + usage.ru_stime
+            self._reap(os.WNOHANG)
         return self.returncode
+
+    def _reap(self, options):
+        pid, status, usage = os.wait4(self.pid, options)
+        if pid:
+            self.returncode = os.waitstatus_to_exitcode(status)
+            self.cpu_s = usage.ru_utime + usage.ru_stime
 
     def signal(self, signum):
         # not yet reaped, so the pid is still this child's (a zombie at worst)
@@ -231,11 +234,11 @@ class _Child:
 
     def wait(self, timeout_s=None):
         """True once it has exited; False if it still runs after timeout_s (None: no limit)."""
-        if timeout_s is None and self.returncode is None:
-            _, status, usage = os.wait4(self.pid, 0)
-            self.returncode = os.waitstatus_to_exitcode(status)
-            self.cpu_s = usage.ru_utime + usage.ru_stime
-        deadline = time.monotonic() + (timeout_s or 0.0)
+        if timeout_s is None:
+            if self.returncode is None:
+                self._reap(0)
+            return True
+        deadline = time.monotonic() + timeout_s
         while self.exit_status() is None:
             if time.monotonic() > deadline:
                 return False
