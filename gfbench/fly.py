@@ -14,6 +14,7 @@ the partial MCAP is kept. Children run in their own sessions (a terminal's Ctrl-
 reaches only this process, which then stops them in order) and hold a lifeline to it
 (proc): if this process dies, however it dies, they end too.
 """
+import io
 import json
 import os
 import secrets
@@ -98,8 +99,10 @@ def make_run_id(profile_name, seed):
                         f"{secrets.token_hex(2)}")
 
 
-def fly(opts: FlyOptions, err=sys.stderr):
-    """Fly one run in child processes; a FlyResult, whether it completed or failed."""
+def fly(opts: FlyOptions, err=None):
+    """Fly one run in child processes; a FlyResult, whether it completed or failed. Progress
+    and the children's messages go to err (default: stderr, if this process has one)."""
+    err = err if err is not None else (sys.stderr or io.StringIO())
     t0 = time.perf_counter()
     if opts.connect and opts.router_config:
         raise BusError("--router-config configures the embedded router, and with --connect "

@@ -20,6 +20,7 @@ stdin is a pipe from fly (the lifeline, gfbench.proc), its stdout /dev/null and 
 a pipe to fly; and it may be given a lower priority than fly (lower_priority: how fly lets
 the bench, a lockstep run's critical path, go first).
 """
+import fcntl
 import gc
 import importlib
 import os
@@ -90,7 +91,8 @@ class Forker:
         stdin_r, stdin_w = os.pipe()
         err_r, err_w = os.pipe()
         for f in (sys.stdout, sys.stderr):
-            f.flush()               # or the child would write what is buffered here again
+            if f is not None:       # (None: started with that fd closed)
+                f.flush()           # or the child would write what is buffered here again
         pid = os.fork()
         if pid == 0:
             self._child(module, argv, name, nice, stdin_r, err_w,
@@ -117,8 +119,14 @@ class Forker:
             for fd in inherited:
                 os.close(fd)
             null = os.open(os.devnull, os.O_WRONLY)
-            for fd, target in ((stdin_r, 0), (null, 1), (err_w, 2)):
-                os.dup2(fd, target)
+            ends = (stdin_r, null, err_w)
+            # by way of copies above 2: with fly's own 0-2 closed (a daemon, cron), a pipe
+            # end may itself be one of them
+            for high, target in zip([fcntl.fcntl(fd, fcntl.F_DUPFD, 3) for fd in ends],
+                                    (0, 1, 2)):
+                os.dup2(high, target)
+                os.close(high)
+            for fd in set(ends) - {0, 1, 2}:
                 os.close(fd)
             # fresh standard streams: the parent's may be a caller's (a test's capture)
             sys.stdin = open(0, closefd=False)

@@ -268,6 +268,20 @@ def test_no_process_outlives_fly(long_profile, tmp_path):
     assert not log.truncated and log.imu_count > 0
 
 
+def test_fly_runs_with_its_standard_streams_closed(short_profile, tmp_path):
+    # as a daemon or a cron job may start it: the pipes fly makes for its children then
+    # get the numbers 0-2 themselves, and the children must still get them as their own
+    out = tmp_path / 'closed.mcap'
+    command = (f"exec {sys.executable} -m gfbench.cli fly {short_profile.path} --out {out} "
+               "0<&- 1>&- 2>&-")
+    code = subprocess.run(['sh', '-c', command], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+                          timeout=180).returncode
+    assert code == 0
+    log = read_run(out)
+    assert not log.truncated and log.messages['lost'] == 0
+    assert log.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
+
+
 @pytest.mark.slow
 def test_fly_the_default_profile(tmp_path):
     profile = load_profile(DEFAULT_PROFILE)
