@@ -45,9 +45,9 @@ class Launched:
 def spawn(module, argv, env, nice=0):
     """`python -m module argv...` in a new session, environment env, its nice value nice
     above this process's."""
-    stdin_r, stdin_w = os.pipe()
-    err_r, err_w = os.pipe()
-    null = os.open(os.devnull, os.O_WRONLY)
+    stdin_r, stdin_w = _pipe()
+    err_r, err_w = _pipe()
+    null = _devnull()
     try:
         # (os.pipe's fds are not inherited by other children: only the dup2'ed copies are)
         pid = os.posix_spawn(sys.executable, [sys.executable, '-m', module, *argv], env,
@@ -88,8 +88,8 @@ class Forker:
         """A child that will run module.main(argv) once released, its nice value nice above
         this process's; name is its process name (as ps and top show it; the command line
         stays this one's)."""
-        stdin_r, stdin_w = os.pipe()
-        err_r, err_w = os.pipe()
+        stdin_r, stdin_w = _pipe()
+        err_r, err_w = _pipe()
         for f in (sys.stdout, sys.stderr):
             if f is not None:       # (None: started with that fd closed)
                 f.flush()           # or the child would write what is buffered here again
@@ -118,15 +118,9 @@ class Forker:
             # of file when fly dies
             for fd in inherited:
                 os.close(fd)
-            null = os.open(os.devnull, os.O_WRONLY)
-            ends = (stdin_r, null, err_w)
-            # by way of copies above 2: with fly's own 0-2 closed (a daemon, cron), a pipe
-            # end may itself be one of them
-            for high, target in zip([fcntl.fcntl(fd, fcntl.F_DUPFD, 3) for fd in ends],
-                                    (0, 1, 2)):
-                os.dup2(high, target)
-                os.close(high)
-            for fd in set(ends) - {0, 1, 2}:
+            null = _devnull()
+            for fd, target in ((stdin_r, 0), (null, 1), (err_w, 2)):
+                os.dup2(fd, target)
                 os.close(fd)
             # fresh standard streams: the parent's may be a caller's (a test's capture)
             sys.stdin = open(0, closefd=False)
@@ -159,6 +153,24 @@ class Forker:
                 sys.stderr.flush()
             finally:
                 os._exit(int(status or 0))      # never back into the parent's code
+
+
+def _pipe():
+    return tuple(map(_above_2, os.pipe()))
+
+
+def _devnull():
+    return _above_2(os.open(os.devnull, os.O_WRONLY))
+
+
+def _above_2(fd):
+    """fd, moved above 2 if it is one of 0-2 (what a process started with those closed is
+    handed): a child's ends are put onto 0-2, and must not be there already."""
+    if fd > 2:
+        return fd
+    high = fcntl.fcntl(fd, fcntl.F_DUPFD_CLOEXEC, 3)
+    os.close(fd)
+    return high
 
 
 def lower_priority(pid, by):
