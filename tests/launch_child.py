@@ -12,6 +12,8 @@ import sys
 
 
 def main(argv):
+    # a test that hangs (a lifeline that never ends, say) leaves no process behind for long
+    signal.alarm(60)
     what = argv[0]
     if what == 'report':
         null = os.stat(os.devnull)
