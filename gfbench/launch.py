@@ -72,8 +72,9 @@ class Forker:
 
     def __init__(self):
         self._parent_fds = []       # this process's ends of the children's pipes
-        # long-lived objects out of the collector's reach while forking: a child's first
-        # collection would otherwise write to (and so copy) every page they are on
+        # this process's objects out of the collector's reach, in the children for good
+        # (they stay alive there anyway): a child's collections would otherwise write to,
+        # and so copy, every page they are on
         gc.freeze()
 
     @staticmethod
@@ -103,7 +104,8 @@ class Forker:
         return Launched(pid, stdin_w, os.fdopen(err_r, 'rb'))
 
     def done(self):
-        """Every child is forked: this process may start threads and open sessions again."""
+        """Every child is forked: this process may start threads and open sessions again,
+        and collect its own objects."""
         gc.unfreeze()
 
     @staticmethod
@@ -129,7 +131,6 @@ class Forker:
             # what `python -m` starts with, not what fly set for itself
             signal.signal(signal.SIGINT, signal.default_int_handler)
             signal.signal(signal.SIGTERM, signal.SIG_DFL)
-            gc.unfreeze()
             try:
                 with open('/proc/self/comm', 'w') as f:
                     f.write(name[:15])
