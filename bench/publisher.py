@@ -172,13 +172,14 @@ def bus_batches(chunks, every, batch, paced=False):
     one bus sample each; due_s is the sim time at which it may go out (a fix: when it is
     available; an IMU batch: its last sample's time; truth: its own). GPS fixes go out
     together before the IMU batch that first needs them, or one by one when paced."""
-    fixes, wire_fixes, n_gps, n_truth = None, None, 0, 0
+    # the fixes made so far: when each is available, and as wire records
+    t_avail, wire_fixes, n_gps, n_truth = np.zeros(0), None, 0, 0
     for chunk in chunks:
-        fixes = chunk.gps if fixes is None else np.concatenate([fixes, chunk.gps])
+        t_avail = np.concatenate([t_avail, chunk.gps['t_avail_s']])
         wire = gps_records(chunk.gps)
         wire_fixes = wire if wire_fixes is None else np.concatenate([wire_fixes, wire])
         t = chunk.truth['t_s']
-        before = gps_before(t, fixes['t_avail_s'])
+        before = gps_before(t, t_avail)
         # the wire records of the whole piece at once (its fixes' above), then cut into bus
         # samples
         imu = imu_records(chunk.k0, t, chunk.imu, before)
@@ -191,7 +192,7 @@ def bus_batches(chunks, every, batch, paced=False):
             due = range(n_gps, before[j][-1])
             for part in ([slice(n, n + 1) for n in due] if paced else [slice(due.start, due.stop)]):
                 if part.stop > part.start:
-                    yield 'gps', wire_fixes[part], float(fixes['t_avail_s'][part.start])
+                    yield 'gps', wire_fixes[part], float(t_avail[part.start])
             n_gps = due.stop
             yield 'imu', imu[j], float(t[j][-1])
             m = slice(*np.searchsorted(k_truth, [i, i + batch]))
