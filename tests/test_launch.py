@@ -24,6 +24,7 @@ def scenario(code, timeout=120):
     """Run code (which prints one JSON document last) in a fresh interpreter; the document."""
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(TESTS)]))
     prelude = ("import json, os, signal, sys, time\n"
+               "import launch_child\n"
                "from gfbench.launch import Forker, release\n"
                "def status(c):\n"
                "    return os.waitstatus_to_exitcode(os.waitpid(c.pid, 0)[1])\n")
@@ -45,10 +46,9 @@ def test_a_forked_child_runs_its_main_once_released_as_python_m_would():
         early = os.waitpid(c.pid, os.WNOHANG)[0]
         released = release(c)
         report = c.stderr.read()
-        mine = (open('/proc/self/autogroup').read().split()[0]
-                if os.path.exists('/proc/self/autogroup') else None)
         print(json.dumps({'pid': c.pid, 'early': early, 'released': released,
-                          'status': status(c), 'report': json.loads(report), 'group': mine}))
+                          'status': status(c), 'report': json.loads(report),
+                          'group': launch_child._autogroup()}))
     """)
     rep = r['report']
     assert r['early'] == 0 and r['released']
@@ -63,7 +63,7 @@ def test_a_forked_child_runs_its_main_once_released_as_python_m_would():
     assert_niced(rep, 7, r['group'])
 
 
-def assert_niced(rep, by, parent_group):
+def assert_niced(rep, by, parent_autogroup):
     """The child's nice value is `by` above this process's, and so is its session's
     scheduler group's (where the kernel has autogroups: then only that counts between
     sessions), a group not its parent's (whose nice must stay)."""
@@ -71,7 +71,7 @@ def assert_niced(rep, by, parent_group):
     assert rep['nice'] == nice
     if rep['autogroup'] is not None:
         group, group_nice = rep['autogroup']
-        assert group != parent_group and group_nice == nice
+        assert group != parent_autogroup[0] and group_nice == nice
 
 
 def test_a_spawned_child_is_python_m_in_a_session_of_its_own():
@@ -83,7 +83,7 @@ def test_a_spawned_child_is_python_m_in_a_session_of_its_own():
     assert os.waitstatus_to_exitcode(status) == 4 and report['argv'] == ['report', '4']
     assert report['pid'] == c.pid == report['sid']
     assert report['stdin_is_pipe'] and report['stdout_is_null'] and report['stderr_is_fd2']
-    assert_niced(report, 5, launch_child._autogroup() and launch_child._autogroup()[0])
+    assert_niced(report, 5, launch_child._autogroup())
 
 
 def test_each_child_holds_only_its_own_lifeline():
