@@ -39,13 +39,18 @@ def main(argv):
 
 
 def _autogroup():
-    """(group, nice) of this process's scheduler autogroup; None on a kernel without."""
+    """(group, nice) of this process's scheduler autogroup; None where it is not scheduled
+    by one: a kernel without autogroups has no file, and a process in a CPU cgroup of its own
+    (a container, a CI runner) finds it empty."""
     try:
         with open('/proc/self/autogroup') as f:
-            group, _, nice = f.read().split()
-        return group, int(nice)
+            fields = f.read().split()
     except OSError:
         return None
+    if not fields:
+        return None
+    group, _, nice = fields
+    return group, int(nice)
 
 
 if __name__ == '__main__':
