@@ -21,7 +21,7 @@ from bench.profile import GRADES, list_profiles, load_profile
 from nav.config import MODES
 
 from . import baseline as baseline_file
-from .clierrors import guarded
+from .clierrors import UsageError, guarded
 from .fly import FlyOptions, fly
 from .offline import run_offline
 from .parallel import default_workers, run_all
@@ -196,8 +196,9 @@ def junit(cases, settings, path):
 def add_arguments(p):
     p.add_argument('profiles', nargs='*', metavar='PROFILE',
                    help='bundled profile names or .toml paths (default: every bundled profile)')
-    p.add_argument('--seed', type=int, nargs='+', default=list(DEFAULT_SEEDS), metavar='N',
-                   help=f"seeds (default {' '.join(map(str, DEFAULT_SEEDS))})")
+    p.add_argument('--seed', type=int, nargs='+', action='extend', metavar='N',
+                   help="seeds; --seed 1 2 and --seed 1 --seed 2 alike "
+                        f"(default {' '.join(map(str, DEFAULT_SEEDS))})")
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: each profile's)")
     p.add_argument('--filter', choices=MODES, dest='filter_mode',
                    help='filter mode (default: nav/defaults.toml)')
@@ -215,6 +216,15 @@ def add_arguments(p):
                    help='run each through gfbench fly (zenoh, MAVLink, MCAP) instead of offline')
 
 
+def once(what, values):
+    """UsageError naming the first of `values` given more than once."""
+    seen = set()
+    for v in values:
+        if v in seen:
+            raise UsageError(f"{what} {v} is given twice; each (profile, seed) runs once")
+        seen.add(v)
+
+
 def run(args):
     return guarded('regress', lambda: regress(args))
 
@@ -222,14 +232,18 @@ def run(args):
 def regress(args):
     names = args.profiles or [name for name, _, _ in list_profiles()]
     profiles = [load_profile(n) for n in names]
+    seeds = args.seed or list(DEFAULT_SEEDS)
+    # A run named twice would be flown twice and judged against one baseline entry.
+    once('profile', [p.name for p in profiles])
+    once('--seed', seeds)
     base = baseline_file.load(args.baseline, missing_ok=args.update_baseline)
     settings = {'grade': args.grade or "each profile's", 'filter': args.filter_mode or 'default',
-                'seeds': ' '.join(map(str, args.seed)), 'via': 'bus' if args.bus else 'offline',
+                'seeds': ' '.join(map(str, seeds)), 'via': 'bus' if args.bus else 'offline',
                 'baseline': base.path}
-    print(f"regress: {len(profiles)} profile(s) x {len(args.seed)} seed(s), "
+    print(f"regress: {len(profiles)} profile(s) x {len(seeds)} seed(s), "
           + ', '.join(f"{k} {v}" for k, v in settings.items()), flush=True)
     t0 = time.perf_counter()
-    outcomes = run_jobs(profiles, args.seed, args.grade, args.filter_mode, args.settle_s,
+    outcomes = run_jobs(profiles, seeds, args.grade, args.filter_mode, args.settle_s,
                         args.workers, args.bus)
     cases = judge(base, outcomes)
     print(table(cases, base.tolerances))

@@ -70,6 +70,23 @@ def test_a_run_missing_from_the_baseline_fails(made, tmp_path):
     assert failure.get('message') == 'not in the baseline'
 
 
+def test_seeds_given_in_several_options_all_run(made):
+    """--seed 1 --seed 2 is --seed 1 2 (argparse would keep only the last): two cases, seed 2
+    missing from this baseline of seed 1, so the whole run fails."""
+    status, root = regress(made, '--seed', '2', junit='two.xml')
+    assert status == 1
+    assert [(c.get('name'), c.find('failure') is None) for c in cases(root)] == \
+        [('seed 1', True), ('seed 2', False)]
+
+
+def test_a_run_named_twice_is_refused_before_anything_flies(made, capsys):
+    """Twice the same (profile, seed) would fly twice and be judged against one entry."""
+    for twice in ([DEFAULT_PROFILE, '--seed', '1', '1'], [DEFAULT_PROFILE, DEFAULT_PROFILE]):
+        assert cli.main(['regress', *twice, '--junit', str(made / 'x.xml')]) == 2
+        assert 'is given twice' in capsys.readouterr().err
+    assert not (made / 'x.xml').exists()
+
+
 def test_tolerances_judge_as_the_file_states():
     """worse-only: a change for the worse beyond absolute + relative x |baseline| regresses,
     within it passes; a change for the better is never a regression."""
