@@ -102,7 +102,7 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
     out = _Streams(session, keys)
     control_pub = declare_publisher(session, keys.control)
     credits = flow.Credits(session, keys, opts.consumers, opts.window)
-    token = session.liveliness().declare_token(keys.alive('bench'))
+    token = flow.announce(session, keys, 'bench')
     flight = _Flight(iter(sensors))
     try:
         # fly on while the consumers start up; nothing goes out before they are here. An

@@ -5,7 +5,7 @@ Every run lives under gfbench/<run-id>/, so several runs share one router withou
   imu  gps  truth  truth/hil  nav/state  nav/sigma  nav/innovation   MAVLink frames (wire)
   control                     JSON documents: start and end of the run (control)
   ack/<role>                  JSON progress of each consumer, for the bench's flow control
-  alive/<role>                liveliness tokens: who is on the run, and who went away
+  alive/<role>/<zenoh id>     liveliness tokens: who is on the run, and who went away
 
 Where the order across keys matters, subscribe with ONE subscriber on a wildcard
 (streams_one_level, everything: the recorder, the bridge): zenoh keeps the publication order
@@ -151,8 +151,9 @@ class RunKeys:
     def ack(self, role='*'):
         return f'{self.prefix}/ack/{role}'
 
-    def alive(self, role='*'):
-        return f'{self.prefix}/alive/{role}'
+    def alive(self, role, instance):
+        """A process's liveliness token: its role and its own zenoh id (flow.announce)."""
+        return f'{self.prefix}/alive/{role}/{instance}'
 
     def topic(self, key):
         """The key relative to the run prefix ('imu', 'ack/nav', ...): MCAP topic names."""

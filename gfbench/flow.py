@@ -1,9 +1,10 @@
 """Lockstep flow control: who is on a run, and how far each consumer has got.
 
-Presence follows the liveliness tokens gfbench/<run>/alive/<role>: a process declares its
-token once its subscribers are in place, so a token seen means "ready to receive", and
-its disappearance (the session closed, or the process died and its link dropped) means
-"gone".
+Presence follows the liveliness tokens gfbench/<run>/alive/<role>/<zenoh id>: a process
+declares its token once its subscribers are in place, so a token seen means "ready to
+receive", and its disappearance (the session closed, or the process died and its link
+dropped) means "gone". A run takes one process per role; the bench ends a run that has two
+(CrowdedRun).
 
 Credits: each consumer acks on gfbench/<run>/ack/<role> how many IMU samples it has
 consumed, and finally that it is done with the run; the bench publishes sample k only
@@ -34,24 +35,49 @@ class PeerLost(RuntimeError):
         self.role = role
 
 
+class CrowdedRun(RuntimeError):
+    """Two processes of one role on a run (a second nav, say): their outputs would mix."""
+
+    def __init__(self, run_id, role, instances):
+        super().__init__(f"{len(instances)} {role} processes joined run {run_id} (zenoh ids "
+                         f"{', '.join(sorted(instances))}); a run takes one process per role: "
+                         f"give the other run an id of its own (--run-id)")
+        self.role = role
+
+
+def announce(session, keys, role):
+    """Declare this process's liveliness token on the run. Its key holds the session's zenoh
+    id because zenoh merges the tokens of one key: a second nav on the same key would be
+    invisible, and so would the first one's death while the second lives."""
+    return session.liveliness().declare_token(keys.alive(role, str(session.info.zid())))
+
+
 class Presence:
-    """The roles whose liveliness tokens are present on a run, and those that left."""
+    """The roles whose liveliness tokens are present on a run, those that left, and those
+    more than one process has joined as."""
 
     def __init__(self, session, keys, on_change=None):
         self._cond = threading.Condition()
+        self.run_id = keys.run_id
         self.present, self.left = set(), set()
+        self.crowded = {}           # role -> the zenoh ids of its processes, once two or more
+        self._instances = {}        # role -> the zenoh ids of its processes present
         self._on_change = on_change
-        self._sub = session.liveliness().declare_subscriber(keys.alive('*'), self._on_token,
-                                                            history=True)
+        self._sub = session.liveliness().declare_subscriber(keys.alive('*', '*'),
+                                                            self._on_token, history=True)
 
     def _on_token(self, sample):
-        role = str(sample.key_expr).rsplit('/', 1)[-1]
+        role, instance = str(sample.key_expr).rsplit('/', 2)[-2:]
         with self._cond:
+            here = self._instances.setdefault(role, set())
             if sample.kind == zenoh.SampleKind.PUT:
-                self.present.add(role)
+                here.add(instance)
+                if len(here) > 1:
+                    self.crowded.setdefault(role, set()).update(here)
             else:
-                self.present.discard(role)
+                here.discard(instance)
                 self.left.add(role)
+            self.present = {r for r, ids in self._instances.items() if ids}
             self._cond.notify_all()
         if self._on_change:
             self._on_change(role, sample.kind == zenoh.SampleKind.PUT)
@@ -80,6 +106,12 @@ class Presence:
         gone = sorted(self.left & set(roles))
         if gone:
             raise PeerLost(gone[0], "its liveliness token went away")
+
+    def check_alone(self):
+        """Raise CrowdedRun if any role has had two processes on the run at once."""
+        with self._cond:
+            for role, instances in sorted(self.crowded.items()):
+                raise CrowdedRun(self.run_id, role, instances)
 
     def undeclare(self):
         self._sub.undeclare()
@@ -122,13 +154,16 @@ class Credits:
 
     def wait_for_consumers(self, log=None):
         self.presence.wait_for(self.consumers, log)
+        self.presence.check_alone()
 
     def allows(self, k):
         """True if sample k may be published now."""
         return k - min(self.acked.values(), default=k) < self.window
 
     def wait(self, k):
-        """Return once sample k may be published."""
+        """Return once sample k may be published; CrowdedRun if a role has two processes
+        (checked at every sample: a second nav may join at any time)."""
+        self.presence.check_alone()
         self._wait_until(lambda: self.allows(k))
 
     def wait_done(self):

@@ -57,7 +57,7 @@ from collections import Counter, deque
 from . import control
 from .bus import Inbox, declare_publisher
 from .clierrors import UsageError, guarded
-from .flow import Acker, Presence
+from .flow import Acker, Presence, announce
 from .integrity import BusHealth
 from .mavlink_endpoint import (REJECT_KINDS, Deframer, SerialEndpoint, Signer, UdpEndpoint,
                                serial_device, signing_key, udp_address)
@@ -195,7 +195,7 @@ class NavBridge:
         self._presence = Presence(session, keys)
         self._pump = _Pump(session, keys.streams_one_level, self._from_bus, 'bridge-nav')
         # last: a token seen means the subscriber above is in place (flow.Presence)
-        self._token = session.liveliness().declare_token(keys.alive(NAV_ROLE))
+        self._token = announce(session, keys, NAV_ROLE)
 
     # -- bus -> endpoint (the pump's thread) -------------------------------------------------
     def _from_bus(self, key, payload):

@@ -29,7 +29,7 @@ from nav.runner import NavRunner, warm_up
 
 from . import control
 from .bus import Inbox, declare_publisher
-from .flow import Acker, Presence
+from .flow import Acker, Presence, announce
 from .integrity import BusHealth
 from .pipeline import nav_config
 from .proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
@@ -238,7 +238,7 @@ class NavNode:
         self._acker = Acker(session, keys, ROLE)
         self._presence = Presence(session, keys)
         # last: a token seen means the subscribers above are in place (flow.Presence)
-        self._token = session.liveliness().declare_token(keys.alive(ROLE))
+        self._token = announce(session, keys, ROLE)
 
     def _publish(self, name, records):
         self._pubs[name].put(self._encoders[name].frames(records))

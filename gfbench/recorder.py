@@ -17,7 +17,7 @@ import numpy as np
 from . import control
 from .bus import Inbox
 from .env import env
-from .flow import Acker, Presence, parse_ack
+from .flow import Acker, Presence, announce, parse_ack
 from .integrity import BusHealth
 from .mcaplog import LogWriter, sigma_enu_m
 from .proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
@@ -183,7 +183,7 @@ class Recorder:
         self._acker = Acker(session, keys, ROLE)
         self._presence = Presence(session, keys)
         self.log_file = LogWriter(path)
-        self._token = session.liveliness().declare_token(keys.alive(ROLE))
+        self._token = announce(session, keys, ROLE)
 
     def _ack(self, n, t_s, done):
         if done:

@@ -12,7 +12,7 @@ from bench.publisher import BenchOptions, _Flight, publish_run
 from bus_fixtures import Worker, client, offline, router, short_profile  # noqa: F401
 from gfbench import control
 from gfbench.bus import RunKeys, declare_publisher
-from gfbench.flow import PeerLost
+from gfbench.flow import PeerLost, announce
 from gfbench.mcaplog import read_run
 from gfbench.navproc import NavNode
 from gfbench.recorder import Recorder
@@ -93,7 +93,7 @@ def test_the_bench_never_runs_more_than_a_window_ahead(router, short_profile):
     subs = [slow.declare_subscriber(keys.stream('imu'), consume),
             slow.declare_subscriber(keys.control, on_control),
             observer.declare_subscriber(keys.stream('imu'), observe)]
-    token = slow.liveliness().declare_token(keys.alive('slow'))
+    token = announce(slow, keys, 'slow')
     with client(router) as bench_session:
         bench = Worker(publish_run, bench_session, keys, short_profile,
                        BenchOptions(1, window=window, consumers=('slow',)), QUIET)
@@ -143,7 +143,7 @@ def test_the_flight_flies_ahead_of_the_bus_on_request_up_to_its_bound(monkeypatc
 def test_the_bench_stops_when_a_consumer_leaves(router, short_profile):
     keys = RunKeys('bus-leave')
     consumer = client(router)
-    token = consumer.liveliness().declare_token(keys.alive('nav'))
+    token = announce(consumer, keys, 'nav')
     with client(router) as bench_session:
         bench = Worker(publish_run, bench_session, keys, short_profile,
                        BenchOptions(1, window=100, consumers=('nav',)), QUIET)

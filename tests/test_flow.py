@@ -1,6 +1,11 @@
-"""Flow control, consumer side: acks go out as often as the run's window needs."""
+"""Flow control: acks go out as often as the run's window needs; presence tells each
+process of a role apart."""
+import pytest
+from bus_fixtures import client, router  # noqa: F401
+from test_fly import wait_until
+
 from gfbench.bus import RunKeys
-from gfbench.flow import ACK_EVERY, Acker
+from gfbench.flow import ACK_EVERY, Acker, CrowdedRun, Presence, announce
 
 
 class _Session:
@@ -35,3 +40,26 @@ def test_progress_made_before_the_start_document_is_acked_when_the_window_is_kno
     acker.progress(124, 1.23)
     acker.progress(125, 1.24)
     assert len(session.sent) == 2 and b'"imu": 125' in session.sent[1][1]
+
+
+def test_two_processes_of_one_role_are_seen_and_so_is_either_leaving(router):
+    """zenoh merges liveliness tokens of one key (measured: a second token on a key gives no
+    PUT, the first one's removal no DELETE), so each process's token holds its zenoh id:
+    two navs are two tokens, and the first one going is seen while the second stays."""
+    keys = RunKeys('flow-crowded')
+    with client(router) as watcher, client(router) as a, client(router) as b:
+        presence = Presence(watcher, keys)
+        first = announce(a, keys, 'nav')
+        wait_until(lambda: 'nav' in presence.present, 10, 'the first nav was not seen')
+        presence.check_alone()                  # one nav: a run as it should be
+        second = announce(b, keys, 'nav')
+        wait_until(lambda: 'nav' in presence.crowded, 10, 'the second nav was not seen')
+        with pytest.raises(CrowdedRun, match='2 nav processes joined run flow-crowded') as e:
+            presence.check_alone()
+        assert str(a.info.zid()) in str(e.value) and str(b.info.zid()) in str(e.value)
+        first.undeclare()
+        wait_until(lambda: 'nav' in presence.left, 10, "the first nav's leaving was not seen")
+        assert 'nav' in presence.present        # the second is still there
+        second.undeclare()
+        wait_until(lambda: 'nav' not in presence.present, 10, 'the second nav did not leave')
+        presence.undeclare()

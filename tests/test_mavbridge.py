@@ -17,7 +17,7 @@ from bench.publisher import BenchOptions, publish_run
 from bus_fixtures import Worker, client, offline, router, short_profile  # noqa: F401
 from gfbench import control
 from gfbench.bus import RunKeys, declare_publisher
-from gfbench.flow import Presence, parse_ack
+from gfbench.flow import Presence, announce, parse_ack
 from gfbench.mavbridge import COVER_TOLERANCE_S, END_QUIET_S, BoardSilent, Bridge, NavBridge, main
 from gfbench.mavdialect import dialect
 from gfbench.mavlink_endpoint import (SerialEndpoint, UdpEndpoint, serial_device, signing_key,
@@ -114,7 +114,7 @@ class FakeBench:
         Presence(session, keys).wait_for(('nav',))   # the bridge is ready (its token)
         self.pubs = {name: declare_publisher(session, keys.stream(name)) for name in ('imu', 'gps')}
         self.control = declare_publisher(session, keys.control)
-        self.token = session.liveliness().declare_token(keys.alive('bench'))
+        self.token = announce(session, keys, 'bench')
 
     def put(self, stream, *frames):
         self.pubs[stream].put(b''.join(frames))
