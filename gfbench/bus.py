@@ -98,7 +98,9 @@ def _tls_hint(mode, endpoints):
                 "listen_private_key (PEM files) in the zenoh config")
     return ("; a tls/ endpoint needs transport/link/tls/root_ca_certificate in the zenoh "
             "config naming the CA that signed the router's certificate, and the endpoint's "
-            "host among that certificate's names (or verify_name_on_connect: false)")
+            "host among that certificate's names (or verify_name_on_connect: false); a "
+            "router with enable_mtls also needs enable_mtls, connect_certificate and "
+            "connect_private_key, a certificate from a CA the router trusts")
 
 
 def free_local_endpoint():

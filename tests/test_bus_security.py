@@ -28,8 +28,9 @@ def write_json5(path, doc):
     return path
 
 
-def tls_router_doc(cert, key):
-    return {'link': {'tls': {'listen_certificate': str(cert), 'listen_private_key': str(key)}}}
+def tls_router_doc(cert, key, **tls):
+    return {'link': {'tls': {'listen_certificate': str(cert), 'listen_private_key': str(key),
+                             **tls}}}
 
 
 def tls_client_doc(ca, **tls):
@@ -127,12 +128,16 @@ def test_access_control_keeps_a_client_out_of_another_runs_keys(tmp_path):
 @dataclass(frozen=True)
 class Pki:
     """A throwaway CA, a router certificate it signed for 127.0.0.1, one it signed for
-    another name, and a second CA that signed neither."""
+    another name, a second CA that signed neither; and a client's key with a certificate
+    from each CA (for mutual TLS)."""
     ca: Path
     cert: Path
     key: Path
     cert_elsewhere: Path
     other_ca: Path
+    client_key: Path
+    client_cert: Path
+    client_cert_other_ca: Path
 
 
 def openssl(directory, *args):
@@ -149,7 +154,7 @@ def make_ca(directory, name):
     return directory / f'{name}.pem'
 
 
-def sign_server_cert(directory, ca, csr, out, alt_names):
+def sign_cert(directory, ca, csr, out, alt_names):
     ext = directory / f'{out}.ext'
     ext.write_text(f'subjectAltName={alt_names}\n')
     openssl(directory, 'x509', '-req', '-in', csr, '-CA', ca.name, '-CAkey',
@@ -165,14 +170,18 @@ def pki(tmp_path_factory):
                     "tool, which is not on PATH (apt-get install openssl)")
     d = tmp_path_factory.mktemp('pki')
     ca, other_ca = make_ca(d, 'test-ca'), make_ca(d, 'other-ca')
-    openssl(d, 'req', '-new', '-newkey', 'ec', '-pkeyopt', 'ec_paramgen_curve:prime256v1',
-            '-nodes', '-subj', '/CN=gfbench-router', '-keyout', 'router.key',
-            '-out', 'router.csr')
+    for name in ('router', 'nav'):
+        openssl(d, 'req', '-new', '-newkey', 'ec', '-pkeyopt', 'ec_paramgen_curve:prime256v1',
+                '-nodes', '-subj', f'/CN=gfbench-{name}', '-keyout', f'{name}.key',
+                '-out', f'{name}.csr')
     return Pki(ca=ca, key=d / 'router.key',
-               cert=sign_server_cert(d, ca, 'router.csr', 'router.pem', 'IP:127.0.0.1'),
-               cert_elsewhere=sign_server_cert(d, ca, 'router.csr', 'elsewhere.pem',
-                                               'DNS:elsewhere.example'),
-               other_ca=other_ca)
+               cert=sign_cert(d, ca, 'router.csr', 'router.pem', 'IP:127.0.0.1'),
+               cert_elsewhere=sign_cert(d, ca, 'router.csr', 'elsewhere.pem',
+                                        'DNS:elsewhere.example'),
+               other_ca=other_ca, client_key=d / 'nav.key',
+               client_cert=sign_cert(d, ca, 'nav.csr', 'nav.pem', 'DNS:gfbench-nav'),
+               client_cert_other_ca=sign_cert(d, other_ca, 'nav.csr', 'nav-other.pem',
+                                              'DNS:gfbench-nav'))
 
 
 def free_tls_endpoint():
@@ -228,6 +237,33 @@ def test_a_tls_client_checks_the_routers_name(pki, tmp_path):
         # the name check is what refused it: without it the same certificate is accepted
         with client(endpoint, lax) as session:
             assert exchange(router, session) == {b'over tls'}
+
+
+def test_mutual_tls_admits_only_clients_with_a_certificate_from_the_ca(pki, tmp_path):
+    """enable_mtls: the router also asks each client for a certificate, and checks it
+    against its root_ca_certificate, as the client checks the router's."""
+    endpoint = free_tls_endpoint()
+    router_file = write_json5(tmp_path / 'router.json5', {'transport': tls_router_doc(
+        pki.cert, pki.key, enable_mtls=True, root_ca_certificate=str(pki.ca))})
+
+    def client_file(name, **tls):
+        return write_json5(tmp_path / f'{name}.json5',
+                           {'transport': tls_client_doc(pki.ca, **tls)})
+    signed = client_file('signed', enable_mtls=True, connect_certificate=str(pki.client_cert),
+                         connect_private_key=str(pki.client_key))
+    foreign = client_file('foreign', enable_mtls=True,
+                          connect_certificate=str(pki.client_cert_other_ca),
+                          connect_private_key=str(pki.client_key))
+    with open_session(router_config((endpoint,), str(router_file))) as router:
+        with client(endpoint, signed) as session:
+            assert exchange(router, session) == {b'over tls'}
+        # the same key with a certificate of a CA the router does not trust: refused
+        with pytest.raises(BusError, match='cannot join.*connect_certificate'):
+            client(endpoint, foreign)
+        # a plain TLS client, trusting the router but with no certificate of its own (what
+        # a router without enable_mtls admits, test above): refused
+        with pytest.raises(BusError, match='cannot join.*connect_certificate'):
+            client(endpoint, client_file('anonymous'))
 
 
 def test_tls_with_a_wrong_password_is_refused(pki, tmp_path):
