@@ -56,7 +56,7 @@ from bench.autopilot import Pilot, airframe
 from bench.fdm import initialise, open_fdm, reader
 from bench.units import FT
 from nav.earth import ecef_from_lla, lla_from_ecef, mat_en
-from nav.rotation import mat_from_quat
+from nav.rotation import mat_from_quat, quat_from_euler, quat_from_rotvec, quat_mul
 
 TRUTH_DTYPE = np.dtype([('t_s', 'f8'), ('lat_rad', 'f8'), ('lon_rad', 'f8'), ('h_m', 'f8'),
                         ('v_n', 'f8', (3,)), ('q_nb', 'f8', (4,)), ('omega_ib_b', 'f8', (3,)),
@@ -252,8 +252,8 @@ def _truth(a, profile, n_sub, k0=0, prev=None):
     omega_eb, omega_ib = a[:, 6:9], a[:, 9:12]
     omega_dot = a[:, 21:24] * rate
     # JSBSim's attitude lags the continuous one of its rates by half a step (see above).
-    q_nb = _quat_mul(_quat_from_euler(a[:, 12], a[:, 13], a[:, 14]),
-                     _quat_from_rotvec(0.5 * dt * omega_ib))
+    q_nb = quat_mul(quat_from_euler(a[:, 12], a[:, 13], a[:, 14]),
+                    quat_from_rotvec(0.5 * dt * omega_ib))
     q_nb *= np.where(q_nb[:, :1] < 0.0, -1.0, 1.0)
     C_nb = mat_from_quat(q_nb)
     # Each step's force re-expressed in the continuous body axes: f - dt (omega + dt/6
@@ -285,29 +285,3 @@ def _truth(a, profile, n_sub, k0=0, prev=None):
                   - np.trace(Q, axis1=1, axis2=2)[:, None] * r)
     out['on_ground'] = a[:, 15] != 0.0
     return out
-
-
-def _quat_from_euler(phi, theta, psi):
-    """q_nb for C_nb = Rz(psi) Ry(theta) Rx(phi) (closed form, vectorised)."""
-    cr, sr = np.cos(phi / 2), np.sin(phi / 2)
-    cp, sp = np.cos(theta / 2), np.sin(theta / 2)
-    cy, sy = np.cos(psi / 2), np.sin(psi / 2)
-    return np.stack([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy], -1)
-
-
-def _quat_from_rotvec(theta):
-    """Quaternions of rotation vectors (K, 3)."""
-    half = 0.5 * np.linalg.norm(theta, axis=1)
-    # sin(half) / (2 half), without 0 / 0
-    k = 0.5 * np.sinc(half / np.pi)
-    return np.hstack([np.cos(half)[:, None], k[:, None] * theta])
-
-
-def _quat_mul(p, q):
-    """Hamilton products p * q of (K, 4) quaternions."""
-    pw, px, py, pz = p.T
-    qw, qx, qy, qz = q.T
-    return np.stack([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw],
-                    -1)

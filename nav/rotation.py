@@ -87,7 +87,14 @@ def euler_from_mat(C):
 
 
 def quat_from_euler(roll, pitch, heading):
-    return quat_from_mat(mat_from_euler(roll, pitch, heading))
+    """q_nb (w >= 0) of C_nb = Rz(heading) Ry(pitch) Rx(roll), in closed form: scalars or
+    equal-length arrays (rad) -> (..., 4)."""
+    cr, sr = np.cos(0.5 * roll), np.sin(0.5 * roll)
+    cp, sp = np.cos(0.5 * pitch), np.sin(0.5 * pitch)
+    ch, sh = np.cos(0.5 * heading), np.sin(0.5 * heading)
+    q = np.stack([cr * cp * ch + sr * sp * sh, sr * cp * ch - cr * sp * sh,
+                  cr * sp * ch + sr * cp * sh, cr * cp * sh - sr * sp * ch], -1)
+    return q * np.where(q[..., :1] < 0.0, -1.0, 1.0)
 
 
 def euler_from_quat(q):
@@ -119,11 +126,12 @@ def rotvec_from_mat(C):
 
 
 def quat_mul(p, q):
-    """Hamilton product p * q of (4,) quaternions."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    return np.array([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw])
+    """Hamilton product p * q of (..., 4) quaternions."""
+    pw, px, py, pz = np.moveaxis(np.asarray(p, dtype=float), -1, 0)
+    qw, qx, qy, qz = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return np.stack([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw],
+                    -1)
 
 
 def quat_from_rotvec(theta):

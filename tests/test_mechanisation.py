@@ -6,7 +6,8 @@ from nav import earth
 from nav.accel_array import cube
 from nav.mechanisation import Strapdown
 from nav.states import NavState
-from nav.rotation import euler_from_quat, mat_from_euler, quat_from_mat, wrap_angle
+from nav.rotation import (euler_from_quat, mat_from_euler, mat_from_quat, quat_from_euler,
+                          quat_from_mat, quat_from_rotvec, quat_mul, wrap_angle)
 
 RATE = 100.0
 ARRAY = cube(0.1)
@@ -52,3 +53,19 @@ def test_parked_and_constant_rate(spin, pos_m, vel_mps, att_rad):
     assert np.abs(ins.v_n).max() < vel_mps
     assert abs(roll) < att_rad and abs(pitch) < att_rad
     assert abs(wrap_angle(heading - (0.4 + spin * 600.0))) < att_rad
+
+
+def test_quaternions_in_closed_form_agree_with_the_dcm_path():
+    """quat_from_euler (closed form, what the truth uses) against quat_from_mat of
+    mat_from_euler (Shepperd), and quat_mul against the product of the DCMs, on random
+    attitudes: one convention (C_nb = Rz Ry Rx, Hamilton), to rounding (1e-12)."""
+    rng = np.random.default_rng(7)
+    euler = rng.uniform([-np.pi, -np.pi / 2, 0], [np.pi, np.pi / 2, 2 * np.pi], (200, 3))
+    q = quat_from_euler(*euler.T)
+    assert (q[:, 0] >= 0).all()
+    assert np.abs(q - quat_from_mat(mat_from_euler(*euler.T))).max() < 1e-12
+    assert np.abs(quat_from_euler(*euler[0]) - q[0]).max() == 0      # a scalar is one row
+    p = quat_from_rotvec(rng.normal(0, 1, (200, 3)))
+    C = mat_from_quat(p) @ mat_from_quat(q)
+    assert np.abs(mat_from_quat(quat_mul(p, q)) - C).max() < 1e-12
+    assert np.abs(quat_mul(p[3], q[3]) - quat_mul(p, q)[3]).max() == 0

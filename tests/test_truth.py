@@ -8,10 +8,9 @@ import pytest
 
 from bench.profile import DEFAULT_PROFILE, PROFILE_DIR, load_profile
 from bench.fdm import Start
-from bench.truth import (_ROW, TRUTH_DTYPE, FlightError, _Checks, _quat_from_euler,
-                         bare_flight, fly)
+from bench.truth import _ROW, TRUTH_DTYPE, FlightError, _Checks, bare_flight, fly
 from nav.earth import A, E2, OMEGA_E, ecef_from_lla, gravity_down, mat_en, ned_offset
-from nav.rotation import attitude_error, euler_from_quat, mat_from_quat, quat_from_euler
+from nav.rotation import attitude_error, euler_from_quat, mat_from_quat
 
 FAST = (DEFAULT_PROFILE, 'c172x-gps-outage-turns')
 SLOW = tuple(sorted(p.stem for p in PROFILE_DIR.glob('*.toml') if p.stem not in FAST))
@@ -201,15 +200,6 @@ def test_default_profile_parks_for_the_alignment_then_flies_turns():
     banked = np.abs(roll) >= 20
     assert np.count_nonzero(np.diff(banked.astype(int)) == 1) >= 5
     assert np.mean(np.abs(roll[~truth['on_ground']]) < 3) > 0.5   # mostly straight legs
-
-
-def test_closed_form_quaternion_matches_nav_rotation():
-    rng = np.random.default_rng(7)
-    euler = rng.uniform([-np.pi, -np.pi / 2, 0], [np.pi, np.pi / 2, 2 * np.pi], (200, 3))
-    q = _quat_from_euler(*euler.T)
-    # Same rotation convention as the nav package (C_nb = Rz Ry Rx); q and -q are one rotation.
-    q *= np.sign(q[:, :1])
-    assert np.abs(q - quat_from_euler(*euler.T)).max() < 1e-12
 
 
 def test_lever_arm_shifts_position_and_velocity_rigidly(tmp_path):
