@@ -225,7 +225,7 @@ class _Checks:
             took_off = ~wow & (agl_m > self.takeoff_agl_m)
             airborne = np.cumsum(took_off) - took_off > 0
             self.airborne = bool(took_off.any())
-        stall = np.degrees(self.stall_alpha)
+        stall = math.degrees(self.stall_alpha)
         checks = (  # in order of precedence for one sample
             (~np.isfinite(rows).all(1), lambda i: "NaN in " + next(
                 name for name, x in zip(_ROW, rows[i]) if not math.isfinite(x))),
