@@ -3,7 +3,8 @@
 Presence follows the liveliness tokens gfbench/<run>/alive/<role>/<zenoh id>: a process
 declares its token once its subscribers are in place, so a token seen means "ready to
 receive", and its disappearance (the session closed, or the process died and its link
-dropped) means "gone". A run takes one process per role; the bench ends a run that has two
+dropped) means "gone". A run takes one process per role: a process whose role is held is
+refused (RoleTaken), and the bench ends a run two processes of a role joined at once
 (CrowdedRun).
 
 Credits: each consumer acks on gfbench/<run>/ack/<role> how many IMU samples it has
@@ -25,6 +26,7 @@ DEFAULT_WINDOW = 2000           # IMU samples: 20 s of flight at 100 Hz
 ACK_EVERY = 250                 # a consumer acks at least this often (samples)
 EXIT_PEER_LOST = 3              # exit status of a process whose peer left the run
 LEAVE_GRACE_S = 1.0             # a consumer's last ack may trail its token's removal
+TAKEN_QUERY_S = 5.0             # bound on asking who holds a role (the router answers in ~1 ms)
 
 
 class PeerLost(RuntimeError):
@@ -45,18 +47,44 @@ class CrowdedRun(RuntimeError):
         self.role = role
 
 
+class RoleTaken(RuntimeError):
+    """This process's role on the run is held by another process: it does not join."""
+
+    def __init__(self, run_id, role, instances):
+        super().__init__(f"run {run_id} already has a {role} process (zenoh id "
+                         f"{', '.join(instances)}), so this one does not join it: give this "
+                         f"run an id of its own (--run-id)")
+
+
 def announce(session, keys, role):
-    """Declare this process's liveliness token on the run. Its key holds the session's zenoh
-    id because zenoh merges the tokens of one key: a second nav on the same key would be
-    invisible, and so would the first one's death while the second lives."""
+    """Declare this process's liveliness token on the run (having claimed the role:
+    Presence). The key holds the session's zenoh id because zenoh merges the tokens of one
+    key: a second nav on the same key would be invisible, and so would the first one's
+    death while the second lives."""
     return session.liveliness().declare_token(keys.alive(role, str(session.info.zid())))
+
+
+def _claim(session, keys, role):
+    """RoleTaken if another process holds role on the run already: a process started with
+    a run id in use is refused, and that run goes on (two starting at once both find the
+    role free, and meet CrowdedRun instead)."""
+    holders = [str(reply.ok.key_expr).rsplit('/', 1)[-1] for reply in
+               session.liveliness().get(keys.alive(role, '*'), timeout=TAKEN_QUERY_S)
+               if reply.ok is not None]
+    if holders:
+        raise RoleTaken(keys.run_id, role, sorted(holders))
 
 
 class Presence:
     """The roles whose liveliness tokens are present on a run, those that left, and those
     more than one process has joined as."""
 
-    def __init__(self, session, keys, on_change=None):
+    def __init__(self, session, keys, on_change=None, claim=None):
+        """claim: this process's role, which must be free (else RoleTaken). Asked before
+        subscribing: a liveliness query made just after a liveliness subscriber was
+        declared on the same session found no tokens (measured, zenoh 1.10)."""
+        if claim:
+            _claim(session, keys, claim)
         self._cond = threading.Condition()
         self.run_id = keys.run_id
         self.present, self.left = set(), set()
@@ -128,7 +156,7 @@ class Credits:
         self.done = set()
         self._left_at = {}
         self._cond = threading.Condition()
-        self.presence = Presence(session, keys, lambda role, here: self._wake())
+        self.presence = Presence(session, keys, lambda role, here: self._wake(), claim='bench')
         self._sub = session.declare_subscriber(keys.ack('*'), self._on_ack)
 
     def _on_ack(self, sample):

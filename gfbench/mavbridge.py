@@ -192,7 +192,7 @@ class NavBridge:
                       for name in self.published}
         self._control = declare_publisher(session, keys.control)
         self._acker = Acker(session, keys, NAV_ROLE)
-        self._presence = Presence(session, keys)
+        self._presence = Presence(session, keys, claim=NAV_ROLE)
         self._pump = _Pump(session, keys.streams_one_level, self._from_bus, 'bridge-nav')
         # last: a token seen means the subscriber above is in place (flow.Presence)
         self._token = announce(session, keys, NAV_ROLE)

@@ -236,7 +236,7 @@ class NavNode:
         self._encoders = {name: Encoder(name) for name in NAV_STREAMS}
         self._control = declare_publisher(session, keys.control)
         self._acker = Acker(session, keys, ROLE)
-        self._presence = Presence(session, keys)
+        self._presence = Presence(session, keys, claim=ROLE)
         # last: a token seen means the subscribers above are in place (flow.Presence)
         self._token = announce(session, keys, ROLE)
 

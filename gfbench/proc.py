@@ -1,7 +1,8 @@
 """What every bus process shell shares: logging, exit statuses, the parent lifeline.
 
 A failing process says why on stderr and, while it still can, in an error document on
-the run's control key, so the recorder logs it and `fly` can name it. Exit statuses:
+the run's control key, so the recorder logs it and `fly` can name it (on stderr only if
+the run refused it: flow.RoleTaken, its role is another process's). Exit statuses:
 0 done, 1 failed, flow.EXIT_PEER_LOST a process it depends on left, 130 interrupted.
 With --lifeline (what `fly` passes) a process ends when its stdin closes, i.e. when the
 parent that started it is gone however it died: no orphans keep a run half alive.
@@ -16,7 +17,7 @@ import traceback
 from . import control
 from .bus import (BusError, RunKeys, add_bus_arguments, bus_config, declare_publisher,
                   open_session)
-from .flow import EXIT_PEER_LOST, PeerLost
+from .flow import EXIT_PEER_LOST, PeerLost, RoleTaken
 
 EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
@@ -68,6 +69,9 @@ def run_process(role, args, body):
     except PeerLost as e:
         _report(session, keys, role, str(e), log)
         return EXIT_PEER_LOST
+    except RoleTaken as e:      # not on the run: its control key is another process's run's
+        log(f"error: {e}")
+        return EXIT_FAILED
     except Exception as e:      # the process's last word: whatever it was, say it and exit
         _report(session, keys, role, f"{type(e).__name__}: {e}", log)
         if os.environ.get('GFBENCH_TRACEBACK'):

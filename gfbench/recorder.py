@@ -181,7 +181,7 @@ class Recorder:
         # one subscriber: the publication order holds within one only (bus)
         self._inbox = Inbox(session, keys.everything)
         self._acker = Acker(session, keys, ROLE)
-        self._presence = Presence(session, keys)
+        self._presence = Presence(session, keys, claim=ROLE)
         self.log_file = LogWriter(path)
         self._token = announce(session, keys, ROLE)
 

@@ -12,7 +12,7 @@ from bench.publisher import BenchOptions, _Flight, publish_run
 from bus_fixtures import Worker, client, offline, router, short_profile  # noqa: F401
 from gfbench import control
 from gfbench.bus import RunKeys, declare_publisher
-from gfbench.flow import PeerLost, announce
+from gfbench.flow import CrowdedRun, PeerLost, announce
 from gfbench.mcaplog import read_run
 from gfbench.navproc import NavNode
 from gfbench.recorder import Recorder
@@ -156,3 +156,20 @@ def test_the_bench_stops_when_a_consumer_leaves(router, short_profile):
             bench.join_result(10)
         # the token's removal reaches the bench at once; it allows 1 s for a last ack
         assert time.monotonic() - t0 < 3.0
+
+
+def test_the_bench_ends_a_run_two_navs_joined(router, short_profile):
+    """Two navs that started at the same moment both found the role free (flow.announce)
+    and both declared tokens: the bench stops publishing and names both."""
+    keys = RunKeys('bus-crowded')
+    with client(router) as a, client(router) as b, client(router) as bench_session:
+        tokens = [announce(a, keys, 'nav'),
+                  b.liveliness().declare_token(keys.alive('nav', str(b.info.zid())))]
+        bench = Worker(publish_run, bench_session, keys, short_profile,
+                       BenchOptions(1, window=100, consumers=('nav',)), QUIET)
+        bench.start()
+        with pytest.raises(CrowdedRun, match='2 nav processes joined run bus-crowded') as e:
+            bench.join_result(30)
+        assert str(a.info.zid()) in str(e.value) and str(b.info.zid()) in str(e.value)
+        for t in tokens:
+            t.undeclare()

@@ -5,7 +5,7 @@ from bus_fixtures import client, router  # noqa: F401
 from test_fly import wait_until
 
 from gfbench.bus import RunKeys
-from gfbench.flow import ACK_EVERY, Acker, CrowdedRun, Presence, announce
+from gfbench.flow import ACK_EVERY, Acker, CrowdedRun, Presence, RoleTaken, announce
 
 
 class _Session:
@@ -44,15 +44,21 @@ def test_progress_made_before_the_start_document_is_acked_when_the_window_is_kno
 
 def test_two_processes_of_one_role_are_seen_and_so_is_either_leaving(router):
     """zenoh merges liveliness tokens of one key (measured: a second token on a key gives no
-    PUT, the first one's removal no DELETE), so each process's token holds its zenoh id:
-    two navs are two tokens, and the first one going is seen while the second stays."""
+    PUT, the first one's removal no DELETE), so each process's token holds its zenoh id: a
+    role taken is refused to a newcomer, and two navs that started at once are two tokens,
+    and the first one going is seen while the second stays."""
     keys = RunKeys('flow-crowded')
     with client(router) as watcher, client(router) as a, client(router) as b:
         presence = Presence(watcher, keys)
         first = announce(a, keys, 'nav')
         wait_until(lambda: 'nav' in presence.present, 10, 'the first nav was not seen')
         presence.check_alone()                  # one nav: a run as it should be
-        second = announce(b, keys, 'nav')
+        with pytest.raises(RoleTaken, match=f'already has a nav process .zenoh id {a.info.zid()}'):
+            Presence(b, keys, claim='nav')
+        Presence(b, keys, claim='record').undeclare()       # another role is free
+        # two navs that both found the role free, at once: the second's token as announce
+        # would have declared it
+        second = b.liveliness().declare_token(keys.alive('nav', str(b.info.zid())))
         wait_until(lambda: 'nav' in presence.crowded, 10, 'the second nav was not seen')
         with pytest.raises(CrowdedRun, match='2 nav processes joined run flow-crowded') as e:
             presence.check_alone()

@@ -234,35 +234,33 @@ def test_killing_the_nav_ends_the_run_naming_it(router, short_profile, tmp_path)
     assert all(dead(pid) for pid in fly.pids.values())
 
 
-def test_a_second_nav_on_the_run_ends_it_naming_both(router, long_profile, tmp_path):
-    """A second nav joining a run (another bench's, or a board's bridge, with the same run
-    id) would put two solutions into one log: the bench ends the run at once, naming the
-    role and both processes' zenoh ids, and the log so far is kept."""
+def test_a_second_nav_started_on_a_run_is_refused_and_the_run_goes_on(router, long_profile,
+                                                                      tmp_path):
+    """A nav started with the run id of a run in flight (a typo, a board's bridge left
+    running) would put a second solution into its log: it is refused, names the nav that
+    holds the role, publishes nothing on the run, and the run completes as if alone."""
     run_id = 'second-nav-test'
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     with client(router) as session:
         acks, sub = watch_acks(session, run_id, 'nav')
         fly = Fly(long_profile, tmp_path / 'n.mcap', '--connect', router, '--run-id', run_id)
-        wait_until(lambda: acks and acks[-1] >= 2000, 60, 'the nav did not get going')
-        intruder = subprocess.Popen([sys.executable, '-m', 'gfbench.cli', 'nav', '--connect',
-                                     router, '--run-id', run_id], env=env,
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-        try:
-            code, _, stderr = fly.wait(60)
-            # it leaves too: the bench it joined has gone
-            intruder_stderr = intruder.communicate(timeout=30)[1]
-        finally:
-            intruder.kill()
+        # in flight for ~9 s more: the intruder starts (~0.5 s) while the nav holds the role
+        wait_until(lambda: acks and acks[-1] >= 1000, 60, 'the nav did not get going')
+        intruder = subprocess.run([sys.executable, '-m', 'gfbench.cli', 'nav', '--connect',
+                                   router, '--run-id', run_id], env=env, capture_output=True,
+                                  text=True, timeout=60)
+        code, _, stderr = fly.wait(120)
         sub.undeclare()
-    assert code != 0
-    assert re.search(r'bench process \(pid \d+\) exited with status 1: .*CrowdedRun: 2 nav '
-                     r'processes joined run second-nav-test \(zenoh ids \w+, \w+\)', stderr), stderr
-    assert intruder.returncode != 0, intruder_stderr
+    assert intruder.returncode == 1
+    assert re.search(r'run second-nav-test already has a nav process \(zenoh id \w+\)',
+                     intruder.stderr), intruder.stderr
+    assert code == 0, stderr
     log = read_run(tmp_path / 'n.mcap')
-    # cut short: the nav had got 20 s in when the second joined, of 900 s of flight
-    assert len(log.states) and log.states['t_s'][-1] < 450
-    assert any('CrowdedRun' in p for p in log.problems)
-    assert all(dead(pid) for pid in fly.pids.values())
+    assert not log.problems             # no error document of the intruder's on the run
+    # one solution, whole: a second nav's states would be duplicates (reordered) or extra
+    state = log.messages['streams']['nav/state']
+    assert state['received'] == state['published'] and state['reordered'] == 0
+    assert log.states['t_s'][-1] > 899.0 and len(log.states) == state['received']
 
 
 def test_a_recorder_killed_hard_leaves_a_readable_log(router, long_profile, tmp_path):
