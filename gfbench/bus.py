@@ -88,6 +88,18 @@ def open_session(cfg: BusConfig):
                        f"{config}): {reason}{_tls_hint(cfg.mode, endpoints)}") from None
 
 
+def on_bus(session):
+    """Whether the session still reaches anyone (a router, or a peer): a router that died
+    leaves its clients alone, and every token they saw goes away at once, so a process
+    that finds its peers gone asks this to tell which of the two happened."""
+    return any(True for _ in session.info.routers_zid()) or \
+        any(True for _ in session.info.peers_zid())
+
+
+def lost_bus_message(endpoints):
+    return f"lost the zenoh bus: no router or peer reachable any more ({', '.join(endpoints)})"
+
+
 def _tls_hint(mode, endpoints):
     """What a tls/ endpoint needs from the config file: zenoh's own error for a refused
     handshake says only that it could not connect."""

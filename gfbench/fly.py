@@ -32,7 +32,8 @@ from nav.config import MODES
 
 from . import control, score
 from .bus import (BusConfig, BusError, RunKeys, add_config_argument, check_run_id,
-                  free_local_endpoint, open_session, router_config, run_id_argument)
+                  free_local_endpoint, lost_bus_message, on_bus, open_session, router_config,
+                  run_id_argument)
 from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
 from .launch import Forker, release, spawn
 from .clierrors import guarded
@@ -132,7 +133,7 @@ def fly(opts: FlyOptions, err=None):
         router = None if opts.connect else open_session(router_config(endpoints,
                                                                       opts.router_config))
         with open_session(BusConfig(connect=endpoints, config_file=opts.config)) as session:
-            watch = _Watch(session, keys, progress, opts.verbose)
+            watch = _Watch(session, keys, endpoints, progress, opts.verbose)
             for i, role in enumerate(ROLES):
                 if forker:
                     release(children[i].launched)
@@ -269,8 +270,9 @@ class _Child:
 class _Watch:
     """This process's view of the run: presence, progress, and the children's fate."""
 
-    def __init__(self, session, keys, progress, verbose):
+    def __init__(self, session, keys, endpoints, progress, verbose):
         self.progress, self.verbose = progress, verbose
+        self._session, self._endpoints = session, endpoints
         self.total = None
         self.presence = Presence(session, keys)
         self._subs = [session.declare_subscriber(keys.control, self._on_control),
@@ -299,6 +301,8 @@ class _Watch:
             statuses = {c.role: c.exit_status() for c in children}
             if any(s not in (None, 0) for s in statuses.values()):
                 time.sleep(0.3)         # let a failure's consequences show before judging
+                if not on_bus(self._session):   # this process lost it too: the router went
+                    return f"{lost_bus_message(self._endpoints)}; {_blame(children)}"
                 return _blame(children)
             if all(s == 0 for s in statuses.values()):
                 return None

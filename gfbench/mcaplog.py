@@ -75,6 +75,11 @@ MALFORMED_SCHEMA = {
 SUMMARY_SCHEMA = {
     'title': 'gfbench.BusSummary', 'type': 'object',
     'description': "The recorder's counts per stream and of malformed samples",
+    'properties': {
+        'problems': {'type': 'array', 'items': {'type': 'string'},
+                     'description': 'what the recorder saw go wrong with the run'},
+        'cut_short': {'type': 'array', 'items': {'type': 'string'},
+                      'description': 'why the recording ended before the run did'}},
 }
 # what read_run decodes: chunked apart from the rest (the IMU's 60 % of the messages,
 # truth/hil, the tracks, the acks), whose chunks it counts from their indexes, unread
@@ -273,7 +278,9 @@ def read_run(path):
                      start['n_sensors'], problems)
     innovations = innovations_from(_wire(path, log, 'nav/innovation'))
     nav_end = ends.get('nav')
-    messages = _messages(path, log, ends, problems)
+    summaries = _json(path, log, 'bus/summary')     # the recorder's (absent if it was killed)
+    messages = _messages(path, log, ends, summaries, problems)
+    problems += summaries[-1].get('cut_short', []) if summaries else []
     for role in ['bench'] + [r for r in start.get('consumers', []) if r != 'record']:
         if role not in ends:
             problems.append(f"no end document from {role}: the run did not finish")
@@ -316,7 +323,7 @@ def _states(state, sigma, n_sensors, problems):
     return nav_from(state[i], sigma[j])
 
 
-def _messages(path, log, ends, problems):
+def _messages(path, log, ends, summaries, problems):
     published = {}
     for role in ('bench', 'nav'):
         if role in ends:
@@ -332,8 +339,7 @@ def _messages(path, log, ends, problems):
                                 "messages are missing from the log")
         streams[topic] = row
     malformed = Counter(d['kind'] for d in _json(path, log, 'bus/malformed'))
-    # the recorder's own sequence checks, in its closing summary (absent if it was killed)
-    summaries = _json(path, log, 'bus/summary')
+    # the recorder's own sequence checks, in its closing summary
     seen = summaries[-1]['streams'] if summaries else None
     for topic, row in streams.items():
         row['reordered'] = seen[topic]['reordered'] if seen and topic in seen else None

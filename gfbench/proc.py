@@ -16,7 +16,7 @@ import traceback
 
 from . import control
 from .bus import (BusError, RunKeys, add_bus_arguments, bus_config, declare_publisher,
-                  open_session)
+                  lost_bus_message, on_bus, open_session)
 from .flow import EXIT_PEER_LOST, PeerLost, RoleTaken
 
 EXIT_FAILED = 1
@@ -56,8 +56,9 @@ def run_process(role, args, body):
     if args.lifeline:
         start_lifeline()
     keys = RunKeys(args.run_id)
+    cfg = bus_config(args)
     try:
-        session = open_session(bus_config(args))
+        session = open_session(cfg)
     except BusError as e:
         log(f"error: {e}")
         return EXIT_FAILED
@@ -67,7 +68,9 @@ def run_process(role, args, body):
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     except PeerLost as e:
-        _report(session, keys, role, str(e), log)
+        # every peer gone at once: the bus itself went (a router that died)
+        cause = '' if on_bus(session) else lost_bus_message(cfg.connect or cfg.listen) + ': '
+        _report(session, keys, role, cause + str(e), log)
         return EXIT_PEER_LOST
     except RoleTaken as e:      # not on the run: its control key is another process's run's
         log(f"error: {e}")

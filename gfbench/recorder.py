@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from . import control
-from .bus import Inbox
+from .bus import Inbox, on_bus
 from .env import env
 from .flow import Acker, Presence, announce, parse_ack
 from .integrity import BusHealth
@@ -155,9 +155,12 @@ class Recording:
         roles = ['bench'] + self._others()
         return all(r in self.ends and self._has_all_of(r) for r in roles)
 
-    def finish(self):
+    def finish(self, cut_short=()):
         """Write the bus summary (a message and metadata); returns it. The caller closes
-        the LogWriter."""
+        the LogWriter. cut_short: why the recording ended before the run did, which only
+        the recorder knows (gfbench.mcaplog reports it from the summary)."""
+        for why in cut_short:
+            self.problem(why)
         if not self.done_sent:
             self.ack(self.imu, self.t_s, True)
         for role in ['bench'] + self._others():
@@ -168,7 +171,7 @@ class Recording:
         for name, row in bus['streams'].items():
             if row['lost']:
                 self.problem(f"{name}: {row['lost']} messages lost")
-        summary = {**bus, 'problems': list(self.problems)}
+        summary = {**bus, 'problems': list(self.problems), 'cut_short': list(cut_short)}
         self.out.summary(summary, self.t_s)
         return summary
 
@@ -177,7 +180,7 @@ class Recorder:
     """Recording on a zenoh session: subscribe, announce, record until the run is over."""
 
     def __init__(self, session, keys, path, log=stderr_log(ROLE)):
-        self.keys, self.log = keys, log
+        self.keys, self.log, self._session = keys, log, session
         # one subscriber: the publication order holds within one only (bus)
         self._inbox = Inbox(session, keys.everything)
         self._acker = Acker(session, keys, ROLE)
@@ -211,9 +214,11 @@ class Recorder:
                 rec.handle(topic, payload)
                 if topic == 'control' and rec.start:    # (follow() is idempotent)
                     self._acker.follow(rec.start)
-            if stop.is_set():
-                rec.problem("the recorder was stopped before the run was over")
-            return rec.finish()
+            cut_short = [why for cond, why in (
+                (stop.is_set(), "the recorder was stopped before the run was over"),
+                (not on_bus(self._session),
+                 "the recorder lost the zenoh bus (no router or peer reachable)")) if cond]
+            return rec.finish(cut_short)
         finally:
             self.log_file.close()
 

@@ -18,7 +18,7 @@ from bench.profile import DEFAULT_PROFILE, load_profile
 from bench.publisher import FLY_AHEAD_SAMPLES
 from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,  # noqa: F401
                           write_profile)
-from gfbench.bus import RunKeys
+from gfbench.bus import BusError, RunKeys, free_local_endpoint
 from gfbench.flow import parse_ack
 from gfbench.fly import CONSUMER_NICE, FlyOptions, fly
 from gfbench.launch import Forker
@@ -261,6 +261,52 @@ def test_a_second_nav_started_on_a_run_is_refused_and_the_run_goes_on(router, lo
     state = log.messages['streams']['nav/state']
     assert state['received'] == state['published'] and state['reordered'] == 0
     assert log.states['t_s'][-1] > 899.0 and len(log.states) == state['received']
+
+
+def test_a_router_that_dies_mid_run_is_named_and_the_log_is_kept(long_profile, tmp_path):
+    """With --connect the router is a process of its own (another host, say). If it dies,
+    every process finds all its peers gone at once; they tell that from a peer leaving
+    (none of them reaches anyone any more), fly names the router, and the recorder
+    finishes the file and says in it why it ended."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    endpoint, run_id = free_local_endpoint(), 'router-dies-test'
+    router = subprocess.Popen([sys.executable, '-m', 'gfbench.cli', 'router', '--listen',
+                               endpoint], env=env, stderr=subprocess.DEVNULL)
+    try:
+        session = wait_for_router(endpoint)
+        acks, sub = watch_acks(session, run_id, 'nav')
+        fly = Fly(long_profile, tmp_path / 'r.mcap', '--connect', endpoint, '--run-id', run_id)
+        wait_until(lambda: acks and acks[-1] >= 1000, 60, 'the nav did not get going')
+        router.kill()
+        t_kill = time.monotonic()
+        code, _, stderr = fly.wait(30)
+        elapsed = time.monotonic() - t_kill
+        sub.undeclare()
+        session.close()
+    finally:
+        router.kill()
+        router.wait()
+    # a dead TCP peer is seen at once (the kernel resets the connection)
+    assert code != 0 and elapsed < 5.0, (code, elapsed)
+    lost = f'lost the zenoh bus: no router or peer reachable any more ({endpoint})'
+    assert stderr.count(lost) >= 2, stderr    # fly's verdict, and the processes' own
+    assert 'partial MCAP kept' in stderr
+    log = read_run(tmp_path / 'r.mcap')
+    assert not log.truncated and 0 < len(log.states) < 900 * 10
+    assert 'the recorder lost the zenoh bus (no router or peer reachable)' in log.problems
+    assert all(dead(pid) for pid in fly.pids.values())
+
+
+def wait_for_router(endpoint, timeout=30):
+    """A client session on a router that is starting up."""
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            return client(endpoint)
+        except BusError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
 
 
 def test_a_recorder_killed_hard_leaves_a_readable_log(router, long_profile, tmp_path):
