@@ -190,7 +190,7 @@ class Credits:
 
     def wait(self, k):
         """Return once sample k may be published; CrowdedRun if a role has two processes
-        (checked at every sample: a second nav may join at any time)."""
+        (checked at every call and while waiting: a second nav may join at any time)."""
         self.presence.check_alone()
         self._wait_until(lambda: self.allows(k))
 
@@ -204,6 +204,7 @@ class Credits:
         with self._cond:
             while not ok():
                 self._check_left()
+                self.presence.check_alone()     # (a token's arrival wakes this wait)
                 self._cond.wait(0.5)
 
     def _check_left(self):

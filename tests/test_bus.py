@@ -17,6 +17,7 @@ from gfbench.mcaplog import read_run
 from gfbench.navproc import NavNode
 from gfbench.recorder import Recorder
 from gfbench.wire import decode
+from test_fly import wait_until
 
 QUIET = lambda text: None   # noqa: E731 (the processes' logs are not under test here)
 
@@ -158,18 +159,33 @@ def test_the_bench_stops_when_a_consumer_leaves(router, short_profile):
         assert time.monotonic() - t0 < 3.0
 
 
-def test_the_bench_ends_a_run_two_navs_joined(router, short_profile):
-    """Two navs that started at the same moment both found the role free (flow.announce)
-    and both declared tokens: the bench stops publishing and names both."""
+@pytest.mark.parametrize('second_joins', ['before the start', 'while the bench waits'])
+def test_the_bench_ends_a_run_two_navs_joined(router, short_profile, second_joins):
+    """Two navs that started at the same moment both found the role free (flow.Presence's
+    claim) and both declared tokens: the bench stops publishing and names both, whether the
+    second token comes before the run starts or while the bench waits for acks (here
+    forever: nobody acks, so it stops at its window of 100 samples)."""
     keys = RunKeys('bus-crowded')
     with client(router) as a, client(router) as b, client(router) as bench_session:
-        tokens = [announce(a, keys, 'nav'),
-                  b.liveliness().declare_token(keys.alive('nav', str(b.info.zid())))]
+        imu = []
+        sub = a.declare_subscriber(keys.stream('imu'), lambda s: imu.append(len(decode(
+            s.payload.to_bytes(), 'imu')[0])))
+        tokens = [announce(a, keys, 'nav')]
+
+        def second():
+            tokens.append(b.liveliness().declare_token(keys.alive('nav', str(b.info.zid()))))
+        if second_joins == 'before the start':
+            second()
         bench = Worker(publish_run, bench_session, keys, short_profile,
                        BenchOptions(1, window=100, consumers=('nav',)), QUIET)
         bench.start()
+        if second_joins == 'while the bench waits':
+            wait_until(lambda: sum(imu) >= 100, 30, 'the bench did not fill its window')
+            time.sleep(3.0)     # the rest flown ahead (~1 s), the bench blocked in its wait
+            second()
         with pytest.raises(CrowdedRun, match='2 nav processes joined run bus-crowded') as e:
             bench.join_result(30)
         assert str(a.info.zid()) in str(e.value) and str(b.info.zid()) in str(e.value)
         for t in tokens:
             t.undeclare()
+        sub.undeclare()
