@@ -44,7 +44,6 @@ class CrowdedRun(RuntimeError):
         super().__init__(f"{len(instances)} {role} processes joined run {run_id} (zenoh ids "
                          f"{', '.join(sorted(instances))}); a run takes one process per role: "
                          f"give the other run an id of its own (--run-id)")
-        self.role = role
 
 
 class RoleTaken(RuntimeError):

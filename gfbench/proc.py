@@ -56,8 +56,8 @@ def run_process(role, args, body):
     if args.lifeline:
         start_lifeline()
     keys = RunKeys(args.run_id)
-    cfg = bus_config(args)
     try:
+        cfg = bus_config(args)
         session = open_session(cfg)
     except BusError as e:
         log(f"error: {e}")
