@@ -100,6 +100,15 @@ def short_profile(tmp_path_factory):
 
 
 @pytest.fixture(scope='session')
+def long_profile(tmp_path_factory):
+    """The short profile flown for 900 s: long enough to act on mid-run (a run flies
+    ~10,000 samples per wall second, so this is ~9 s of wall time when not cut short)."""
+    text = SHORT_PROFILE.replace('bus-short', 'bus-900s').replace('duration_s = 90',
+                                                                   'duration_s = 900')
+    return write_profile(tmp_path_factory.mktemp('profiles'), text)
+
+
+@pytest.fixture(scope='session')
 def air_profile(tmp_path_factory):
     return write_profile(tmp_path_factory.mktemp('profiles'), AIR_PROFILE)
 

@@ -16,8 +16,7 @@ from mcap.reader import make_reader
 
 from bench.profile import DEFAULT_PROFILE, load_profile
 from bench.publisher import FLY_AHEAD_SAMPLES
-from bus_fixtures import (SHORT_PROFILE, client, offline, router, short_profile,  # noqa: F401
-                          write_profile)
+from bus_fixtures import client, long_profile, offline, router, short_profile  # noqa: F401
 from gfbench.bus import BusError, RunKeys, free_local_endpoint
 from gfbench.flow import parse_ack
 from gfbench.fly import CONSUMER_NICE, FlyOptions, fly
@@ -89,15 +88,6 @@ def dead(pid):
             return f.read().rsplit(')', 1)[1].split()[0] in ('Z', 'X')
     except FileNotFoundError:
         return True
-
-
-@pytest.fixture(scope='module')
-def long_profile(tmp_path_factory):
-    """The short profile flown for 900 s: long enough to act on mid-run (a run flies
-    ~10,000 samples per wall second, so this is ~9 s of wall time when not cut short)."""
-    text = SHORT_PROFILE.replace('bus-short', 'bus-900s').replace('duration_s = 90',
-                                                                   'duration_s = 900')
-    return write_profile(tmp_path_factory.mktemp('profiles'), text)
 
 
 def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):

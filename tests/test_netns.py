@@ -9,10 +9,11 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 
 import pytest
 
-from bus_fixtures import offline, short_profile  # noqa: F401  (fixtures)
+from bus_fixtures import long_profile, offline, short_profile  # noqa: F401  (fixtures)
 from gfbench.mcaplog import read_run
 
 ROLES = ('bench', 'nav', 'record')
@@ -23,13 +24,21 @@ def _ip(*args):
     return subprocess.run(('ip',) + args, capture_output=True, text=True)
 
 
+class Hosts(dict):
+    """{role: namespace} for router + ROLES; .link[role]: the host's end of its veth."""
+
+    def __init__(self, names):
+        super().__init__(names)
+        self.link = {}
+
+
 @pytest.fixture
 def hosts():
-    """{role: namespace} for router + ROLES, linked router <-> each; removed afterwards."""
+    """Hosts for router + ROLES, linked router <-> each; removed afterwards."""
     if os.geteuid() != 0 or shutil.which('ip') is None:
         pytest.skip("network namespaces need root and iproute2's `ip`")
     tag = f"gf{os.getpid() % 100000}"
-    names = {role: f"{tag}{role}" for role in ('router',) + ROLES}
+    names = Hosts({role: f"{tag}{role}" for role in ('router',) + ROLES})
     made = []
     try:
         for ns in names.values():
@@ -40,6 +49,7 @@ def hosts():
             _ip('-n', ns, 'link', 'set', 'lo', 'up')
         for i, role in enumerate(ROLES, 1):
             a, b = f"{tag}r{i}", f"{tag}h{i}"
+            names.link[role] = b
             for cmd in (('link', 'add', a, 'type', 'veth', 'peer', 'name', b),
                         ('link', 'set', a, 'netns', names['router']),
                         ('link', 'set', b, 'netns', names[role])):
@@ -105,3 +115,54 @@ def test_roles_on_separate_hosts_match_offline(hosts, short_profile, tmp_path): 
     # across three network hops the lockstep bus still delivers the offline order exactly
     assert log.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
     assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
+
+
+def test_a_cut_link_to_the_nav_host_ends_the_run_and_each_side_says_why(hosts, long_profile,
+                                                                         tmp_path):  # noqa: F811
+    """The nav host's link goes down mid-run (a cable pulled: no TCP reset reaches anyone).
+    zenoh notices once a lease passes without a keep-alive (1 s here, from the config file
+    every process is given; 10 s by default): the bench ends the run naming the nav, the
+    nav says it lost the bus, and the recorder, on the router's side, keeps what came."""
+    run_id, out = 'netns-cut', tmp_path / 'cut.mcap'
+    config = tmp_path / 'lease.json5'
+    config.write_text('{transport: {link: {tx: {lease: 1000, keep_alive: 4}}}}')
+    router = subprocess.Popen(_in(hosts['router'], 'router', '--listen', f'tcp/0.0.0.0:{PORT}',
+                                  '--config', str(config)),
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    via = {role: f"tcp/10.213.{i}.1:{PORT}" for i, role in enumerate(ROLES, 1)}
+    args = {'nav': ['nav'], 'record': ['record', '--out', str(out)],
+            'bench': ['bench', long_profile.path, '--seed', '1']}
+    procs = {}
+    try:
+        _wait_listening(hosts['router'], PORT)
+        for role in ('nav', 'record', 'bench'):
+            procs[role] = subprocess.Popen(
+                _in(hosts[role], *args[role], '--run-id', run_id, '--connect', via[role],
+                    '--config', str(config)),
+                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        # the run is under way once the recorder has written its first chunk (~100 s of
+        # flight; the whole 900 s take ~9 s)
+        deadline = time.monotonic() + 60
+        while not (out.exists() and out.stat().st_size > 1 << 20):
+            assert time.monotonic() < deadline, "the run did not get going"
+            time.sleep(0.05)
+        assert _ip('-n', hosts['nav'], 'link', 'set', hosts.link['nav'], 'down').returncode == 0
+        t_cut = time.monotonic()
+        codes = {role: p.wait(timeout=30) for role, p in procs.items()}
+        elapsed = time.monotonic() - t_cut
+        errs = {role: p.stderr.read() for role, p in procs.items()}
+    finally:
+        for p in (*procs.values(), router):
+            if p.poll() is None:
+                p.kill()
+                p.wait(timeout=10)
+    # a lease of 1 s, then the bench's 1 s grace for a last ack, then the recorder's quiet
+    assert elapsed < 10.0, elapsed
+    assert codes['bench'] == 3 and 'the nav process left the run' in errs['bench'], errs['bench']
+    assert codes['nav'] == 3, errs['nav']
+    assert f"lost the zenoh bus: no router or peer reachable any more ({via['nav']})" \
+        in errs['nav'], errs['nav']
+    assert codes['record'] == 0, errs['record']
+    log = read_run(out)
+    assert not log.truncated and 0 < len(log.states) < 900 * 10
+    assert any(p.startswith('bench failed: the nav process left the run') for p in log.problems)
