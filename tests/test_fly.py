@@ -282,6 +282,7 @@ def test_a_router_that_dies_mid_run_is_named_and_the_log_is_kept(long_profile, t
     assert stderr.count(lost) >= 2, stderr    # fly's verdict, and the processes' own
     assert 'partial MCAP kept' in stderr
     log = read_run(tmp_path / 'r.mcap')
+    # finished, and cut short: the whole 900 s would hold 9000 nav states (10 Hz)
     assert not log.truncated and 0 < len(log.states) < 900 * 10
     assert 'the recorder lost the zenoh bus (no router or peer reachable)' in log.problems
     assert all(dead(pid) for pid in fly.pids.values())

@@ -164,5 +164,6 @@ def test_a_cut_link_to_the_nav_host_ends_the_run_and_each_side_says_why(hosts, l
         in errs['nav'], errs['nav']
     assert codes['record'] == 0, errs['record']
     log = read_run(out)
+    # finished, and cut short: the whole 900 s would hold 9000 nav states (10 Hz)
     assert not log.truncated and 0 < len(log.states) < 900 * 10
     assert any(p.startswith('bench failed: the nav process left the run') for p in log.problems)
