@@ -56,7 +56,8 @@ from bench.autopilot import Pilot, airframe
 from bench.fdm import initialise, open_fdm, reader
 from bench.units import FT
 from nav.earth import ecef_from_lla, lla_from_ecef, mat_en
-from nav.rotation import mat_from_quat, quat_from_euler, quat_from_rotvec, quat_mul
+from nav.rotation import (mat_from_quat, quat_from_euler, quat_from_rotvec, quat_mul,
+                          quat_w_nonnegative)
 
 TRUTH_DTYPE = np.dtype([('t_s', 'f8'), ('lat_rad', 'f8'), ('lon_rad', 'f8'), ('h_m', 'f8'),
                         ('v_n', 'f8', (3,)), ('q_nb', 'f8', (4,)), ('omega_ib_b', 'f8', (3,)),
@@ -252,9 +253,8 @@ def _truth(a, profile, n_sub, k0=0, prev=None):
     omega_eb, omega_ib = a[:, 6:9], a[:, 9:12]
     omega_dot = a[:, 21:24] * rate
     # JSBSim's attitude lags the continuous one of its rates by half a step (see above).
-    q_nb = quat_mul(quat_from_euler(a[:, 12], a[:, 13], a[:, 14]),
-                    quat_from_rotvec(0.5 * dt * omega_ib))
-    q_nb *= np.where(q_nb[:, :1] < 0.0, -1.0, 1.0)
+    q_nb = quat_w_nonnegative(quat_mul(quat_from_euler(a[:, 12], a[:, 13], a[:, 14]),
+                                       quat_from_rotvec(0.5 * dt * omega_ib)))
     C_nb = mat_from_quat(q_nb)
     # Each step's force re-expressed in the continuous body axes: f - dt (omega + dt/6
     # omega_dot) x f, here with the interval's mean step rate (their spread: < 1e-6 m/s^2).

@@ -60,7 +60,7 @@ def quat_from_mat(C):
         else:
             s = 2 * math.sqrt(1 + m[2, 2] - m[0, 0] - m[1, 1])
             q[i] = ((m[1, 0] - m[0, 1]) / s, (m[0, 2] + m[2, 0]) / s, (m[1, 2] + m[2, 1]) / s, s / 4)
-    q *= np.where(q[:, :1] < 0, -1.0, 1.0)
+    q = quat_w_nonnegative(q)
     return q[0] if single else q
 
 
@@ -94,6 +94,11 @@ def quat_from_euler(roll, pitch, heading):
     ch, sh = np.cos(0.5 * heading), np.sin(0.5 * heading)
     q = np.stack([cr * cp * ch + sr * sp * sh, sr * cp * ch - cr * sp * sh,
                   cr * sp * ch + sr * cp * sh, cr * cp * sh - sr * sp * ch], -1)
+    return quat_w_nonnegative(q)
+
+
+def quat_w_nonnegative(q):
+    """q or -q (one rotation), whichever has w >= 0: (..., 4)."""
     return q * np.where(q[..., :1] < 0.0, -1.0, 1.0)
 
 
