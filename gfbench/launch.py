@@ -184,10 +184,8 @@ def lower_priority(pid, by):
         if os.getsid(pid) == pid:           # never the session of the process starting it
             with open(f'/proc/{pid}/autogroup', 'w') as f:
                 f.write(str(nice))
-    except ProcessLookupError:      # it has exited already: its supervisor will see why
-        pass
-    except OSError:                 # no autogroup: the process's nice is what counts
-        pass
+    except OSError:     # it has exited already (its supervisor will see why), or there is
+        pass            # no autogroup to set (then the process's nice is what counts)
 
 
 def release(launched):
