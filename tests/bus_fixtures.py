@@ -5,7 +5,9 @@ Import the fixtures into a test module (from bus_fixtures import router, ...). Z
 on loopback only, on a free port, with multicast scouting off (gfbench.bus).
 """
 import functools
+import os
 import threading
+from pathlib import Path
 from typing import NamedTuple
 
 import pytest
@@ -15,6 +17,8 @@ from bench.publisher import BENCH_STREAMS, bus_batches
 from gfbench import pipeline
 from gfbench.bus import BusConfig, free_local_endpoint, open_session, router_config
 from gfbench.wire import Encoder
+
+ROOT = Path(__file__).resolve().parent.parent
 
 # Parked 30 s for the alignment, then the take-off roll and climb-out: 90 s at 100 Hz,
 # 9001 IMU samples, GPS at 1 Hz with a 0.1 s latency (so fixes go out between samples'
@@ -92,6 +96,12 @@ def write_profile(directory, text):
     path = directory / f'{name}.toml'
     path.write_text(text)
     return load_profile(path)
+
+
+def checkout_env(*paths):
+    """This environment with the checkout (then paths) on PYTHONPATH: for the `python -m`
+    and `python -c` children a test starts."""
+    return dict(os.environ, PYTHONPATH=os.pathsep.join(map(str, (ROOT, *paths))))
 
 
 @pytest.fixture(scope='session')

@@ -2,7 +2,6 @@
 user/password authentication, TLS with a throwaway CA, access control by key expression.
 Loopback only, free ports."""
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -13,13 +12,12 @@ from pathlib import Path
 
 import pytest
 
-from bus_fixtures import short_profile  # noqa: F401
+from bus_fixtures import ROOT, checkout_env, short_profile  # noqa: F401
 from gfbench import router as router_proc
 from gfbench.bus import BusConfig, BusError, free_local_endpoint, open_session, router_config
 from gfbench.fly import FlyOptions, fly
 from gfbench.mcaplog import read_run
 
-ROOT = Path(__file__).resolve().parent.parent
 USERS = {'alice': 'alice-pw', 'bob': 'bob-pw'}
 
 
@@ -292,7 +290,7 @@ def test_a_tls_router_without_its_certificate_says_which_keys(tmp_path):
 def gfbench_fly(*args, timeout):
     return subprocess.run([sys.executable, '-m', 'gfbench.cli', 'fly', *args],
                           capture_output=True, text=True, timeout=timeout, cwd=ROOT,
-                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                          env=checkout_env())
 
 
 def test_fly_with_a_password_protected_embedded_router(short_profile, tmp_path):  # noqa: F811

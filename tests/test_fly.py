@@ -8,7 +8,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,8 @@ from mcap.reader import make_reader
 
 from bench.profile import DEFAULT_PROFILE, load_profile
 from bench.publisher import FLY_AHEAD_SAMPLES
-from bus_fixtures import client, long_profile, offline, router, short_profile  # noqa: F401
+from bus_fixtures import (checkout_env, client, long_profile, offline, router,  # noqa: F401
+                          short_profile)
 from gfbench.bus import BusError, RunKeys, free_local_endpoint
 from gfbench.flow import parse_ack
 from gfbench.fly import CONSUMER_NICE, FlyOptions, fly
@@ -26,7 +26,6 @@ from gfbench.wire import Encoder, imu_records
 from test_truth import air_start
 from test_wire import frame_with_id
 
-ROOT = Path(__file__).resolve().parent.parent
 RNG = np.random.default_rng(99)
 
 
@@ -34,10 +33,9 @@ class Fly:
     """`gfbench fly` as a child process; its stderr collected as it comes."""
 
     def __init__(self, profile, out, *args, seed=1):
-        env = dict(os.environ, PYTHONPATH=str(ROOT))
         self.popen = subprocess.Popen(
             [sys.executable, '-m', 'gfbench.cli', 'fly', profile.path, '--seed', str(seed),
-             '--out', str(out), *args], cwd=out.parent, env=env, stdout=subprocess.PIPE,
+             '--out', str(out), *args], cwd=out.parent, env=checkout_env(), stdout=subprocess.PIPE,
             stderr=subprocess.PIPE, text=True)
         self.lines, self.pids, self._stdout = [], {}, []
         self._readers = [threading.Thread(target=self._read_stderr, daemon=True),
@@ -230,14 +228,14 @@ def test_a_second_nav_started_on_a_run_is_refused_and_the_run_goes_on(router, lo
     running) would put a second solution into its log: it is refused, names the nav that
     holds the role, publishes nothing on the run, and the run completes as if alone."""
     run_id = 'second-nav-test'
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
     with client(router) as session:
         acks, sub = watch_acks(session, run_id, 'nav')
         fly = Fly(long_profile, tmp_path / 'n.mcap', '--connect', router, '--run-id', run_id)
         # in flight for ~9 s more: the intruder starts (~0.5 s) while the nav holds the role
         wait_until(lambda: acks and acks[-1] >= 1000, 60, 'the nav did not get going')
         intruder = subprocess.run([sys.executable, '-m', 'gfbench.cli', 'nav', '--connect',
-                                   router, '--run-id', run_id], env=env, capture_output=True,
+                                   router, '--run-id', run_id], env=checkout_env(),
+                                  capture_output=True,
                                   text=True, timeout=60)
         code, _, stderr = fly.wait(120)
         sub.undeclare()
@@ -258,10 +256,9 @@ def test_a_router_that_dies_mid_run_is_named_and_the_log_is_kept(long_profile, t
     every process finds all its peers gone at once; they tell that from a peer leaving
     (none of them reaches anyone any more), fly names the router, and the recorder
     finishes the file and says in it why it ended."""
-    env = dict(os.environ, PYTHONPATH=str(ROOT))
     endpoint, run_id = free_local_endpoint(), 'router-dies-test'
     router = subprocess.Popen([sys.executable, '-m', 'gfbench.cli', 'router', '--listen',
-                               endpoint], env=env, stderr=subprocess.DEVNULL)
+                               endpoint], env=checkout_env(), stderr=subprocess.DEVNULL)
     try:
         session = wait_for_router(endpoint)
         acks, sub = watch_acks(session, run_id, 'nav')
@@ -340,7 +337,7 @@ def test_fly_runs_with_its_standard_streams_closed(short_profile, tmp_path):
     out = tmp_path / 'closed.mcap'
     command = (f"exec {sys.executable} -m gfbench.cli fly {short_profile.path} --out {out} "
                "0<&- 1>&- 2>&-")
-    code = subprocess.run(['sh', '-c', command], env=dict(os.environ, PYTHONPATH=str(ROOT)),
+    code = subprocess.run(['sh', '-c', command], env=checkout_env(),
                           timeout=180).returncode
     assert code == 0
     log = read_run(out)

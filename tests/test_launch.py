@@ -12,17 +12,16 @@ import textwrap
 from pathlib import Path
 
 import launch_child
-from bus_fixtures import short_profile  # noqa: F401
+from bus_fixtures import checkout_env, short_profile  # noqa: F401
 from gfbench.launch import spawn
 from gfbench.proc import EXIT_FAILED
 
 TESTS = Path(__file__).resolve().parent
-ROOT = TESTS.parent
 
 
 def scenario(code, timeout=120):
     """Run code (which prints one JSON document last) in a fresh interpreter; the document."""
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(TESTS)]))
+    env = checkout_env(TESTS)
     prelude = ("import json, os, signal, sys, time\n"
                "import launch_child\n"
                "from gfbench.launch import Forker, release\n"
@@ -75,8 +74,7 @@ def assert_niced(rep, by, parent_autogroup):
 
 
 def test_a_spawned_child_is_python_m_in_a_session_of_its_own():
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), str(TESTS)]))
-    c = spawn('launch_child', ['report', '4'], env, nice=5)
+    c = spawn('launch_child', ['report', '4'], checkout_env(TESTS), nice=5)
     report = json.loads(c.stderr.read())
     _, status = os.waitpid(c.pid, 0)
     os.close(c.stdin)

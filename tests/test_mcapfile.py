@@ -3,7 +3,6 @@ writes its StreamReader (CRCs checked) and its indexed reader read back exactly,
 index points where it says, and read_messages reads what the library reads, of files cut
 anywhere and of files the library's own Writer made."""
 import io
-import os
 import signal
 import struct
 import subprocess
@@ -11,7 +10,6 @@ import sys
 import time
 import zlib
 from collections import defaultdict
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,10 +18,10 @@ from mcap.records import Channel, Chunk, Message, MessageIndex
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
+from bus_fixtures import checkout_env
 from gfbench import mcapfile
 from gfbench.mcapfile import McapWriter, UnsupportedCompression, read_messages
 
-ROOT = Path(__file__).resolve().parent.parent
 RNG = np.random.default_rng(20261213)
 TOPICS = ('a', 'b/c', 'd', 'e')
 GROUPS = {'a': 0, 'b/c': 1, 'd': 1, 'e': 0}
@@ -298,7 +296,7 @@ while True:
 def test_a_writer_killed_hard_leaves_its_finished_chunks(tmp_path):
     path = tmp_path / 'killed.mcap'
     p = subprocess.Popen([sys.executable, '-c', WRITER, str(path)], stdout=subprocess.PIPE,
-                         text=True, env=dict(os.environ, PYTHONPATH=str(ROOT)))
+                         text=True, env=checkout_env())
     # a few 1 MB chunks out (the child has the module's own chunk size), then SIGKILL
     while int(p.stdout.readline()) < 5000:
         pass
