@@ -39,19 +39,19 @@ def main(argv):
 
 
 def _autogroup():
-    """(group, nice) of this process's scheduler autogroup; None where it is not scheduled
-    by one: a kernel without autogroups has no file, and a process in a CPU cgroup of its own
-    (a container, a CI runner) finds it empty."""
+    """(group, nice) of this process's scheduler autogroup; None on a kernel without
+    autogroups (no file). A process whose session never called setsid() since boot, as a
+    container's init and so a CI runner's processes, is in the kernel's default group,
+    whose file is empty: ('default', None) (that group's nice is not shown)."""
     try:
         with open('/proc/self/autogroup') as f:
             fields = f.read().split()
     except OSError:
         return None
     if not fields:
-        return None
+        return 'default', None
     group, _, nice = fields
     return group, int(nice)
-
 
 if __name__ == '__main__':
     sys.exit(main(sys.argv[1:]))
