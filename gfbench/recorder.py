@@ -161,7 +161,9 @@ class Recording:
         the recorder knows (gfbench.mcaplog reports it from the summary)."""
         for why in cut_short:
             self.problem(why)
-        if not self.done_sent:
+        if not self.done_sent and not cut_short:
+            # the bench has ended and the stragglers are given up: let it leave. Cut short,
+            # the recorder only leaves, and the bench ends the run naming it (flow.Credits)
             self.ack(self.imu, self.t_s, True)
         for role in ['bench'] + self._others():
             if role not in self.ends:
@@ -215,7 +217,8 @@ class Recorder:
                 if topic == 'control' and rec.start:    # (follow() is idempotent)
                     self._acker.follow(rec.start)
             cut_short = [why for cond, why in (
-                (stop.is_set(), "the recorder was stopped before the run was over"),
+                (stop.is_set() and not rec.complete(),
+                 "the recorder was stopped before the run was over"),
                 (not on_bus(self._session),
                  "the recorder lost the zenoh bus (no router or peer reachable)")) if cond]
             return rec.finish(cut_short)

@@ -297,8 +297,10 @@ def wait_for_router(endpoint, timeout=30):
             time.sleep(0.1)
 
 
-def test_a_recorder_killed_hard_leaves_a_readable_log(router, long_profile, tmp_path):
-    run_id = 'kill-record-test'
+@pytest.mark.parametrize('sig', [signal.SIGKILL, signal.SIGTERM])
+def test_a_recorder_ended_mid_run_ends_the_run_and_leaves_a_readable_log(router, long_profile,
+                                                                         tmp_path, sig):
+    run_id = f'end-record-test-{sig.name.lower()}'
     with client(router) as session:
         acks, sub = watch_acks(session, run_id, 'record')
         fly = Fly(long_profile, tmp_path / 'r.mcap', '--connect', router, '--run-id', run_id)
@@ -307,14 +309,27 @@ def test_a_recorder_killed_hard_leaves_a_readable_log(router, long_profile, tmp_
         # past the recorder's 1 s chunk flush, well before the end of the run
         wait_until(lambda: time.monotonic() - t_first > 1.5 and acks[-1] >= 6000, 60,
                    'the run was too slow')
-        os.kill(fly.pids['record'], signal.SIGKILL)
+        os.kill(fly.pids['record'], sig)
+        t_end = time.monotonic()
         code, _, stderr = fly.wait(30)
+        elapsed = time.monotonic() - t_end
         sub.undeclare()
-    assert code != 0 and re.search(r'record process \(pid \d+\) was killed by SIGKILL', stderr)
     log = read_run(tmp_path / 'r.mcap')
-    # no footer, no summary: read up to the last whole chunk
-    assert log.truncated
     assert log.imu_count > 1000 and len(log.truth) > 10
+    if sig == signal.SIGKILL:
+        assert code != 0 and re.search(r'record process \(pid \d+\) was killed by SIGKILL',
+                                       stderr)
+        # no footer, no summary: read up to the last whole chunk
+        assert log.truncated
+        return
+    # a recorder asked to stop finishes its file and leaves; the bench, which can no longer
+    # log what it flies, ends the run naming it: within its 1 s grace for a last ack, the
+    # nav's notice of the bench leaving, and fly's stopping of the rest (seconds, not the
+    # rest of a 10 min flight; it used to hang there for ever)
+    assert code != 0 and 'the record process left the run' in stderr, stderr
+    assert elapsed < 10
+    assert not log.truncated
+    assert "the recorder was stopped before the run was over" in log.problems
 
 
 def test_no_process_outlives_fly(long_profile, tmp_path):

@@ -114,6 +114,23 @@ def test_read_run_gives_back_what_was_recorded(recorded):
     assert m['malformed'] == N_GARBAGE == summary['malformed_total']
 
 
+def test_a_recording_cut_short_never_tells_the_bench_it_is_done(bus, tmp_path):
+    traffic, _ = bus
+    dones = []
+    out = LogWriter(tmp_path / 'cut.mcap')
+    rec = Recording(out, lambda n, t, done: dones.append(done), lambda text: None)
+    for topic, payload in traffic[:len(traffic) // 2]:
+        rec.handle(topic, payload)
+    rec.finish(["the recorder was stopped before the run was over"])
+    out.close()
+    # a done ack would take the recorder out of the bench's watch while its last ack still
+    # held the bench's window shut: the run would hang. Without it, the bench sees the
+    # recorder leave before it was done, and ends the run naming it
+    assert dones and not any(dones)
+    log = read_run(tmp_path / 'cut.mcap')
+    assert "the recorder was stopped before the run was over" in log.problems
+
+
 def test_the_log_has_foxglove_tracks_and_run_metadata(recorded):
     path, run, res, counts, _ = recorded
     with open(path, 'rb') as f:
