@@ -31,7 +31,7 @@ services:
     command: ["record"]
     environment:
       <<: *client-env
-      GFBENCH_OUT: /app/logs/${GFBENCH_RUN_ID:-compose}.mcap
+      GFBENCH_OUT: /app/logs/     # <run id>-<UTC time>.mcap in it: a new log each run
     volumes:
       - ./logs:/app/logs
 

@@ -38,9 +38,10 @@ from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
 from .launch import Forker, release, spawn
 from .clierrors import guarded
 from .mavdialect import ensure_generated
-from .mcaplog import LogError, read_run
+from .mcaplog import LogError, log_exists, read_run
 from .proc import EXIT_FAILED, EXIT_INTERRUPTED, module_main
 from .realtime import summary_line
+from .recorder import log_path
 
 # role -> its process module, whose main() the child runs (not gfbench.cli's, which would
 # make a spawned child pay for the imports of gfbench's other commands)
@@ -67,7 +68,8 @@ class FlyOptions:
     seed: int = 1
     grade: str | None = None            # None: the profile's
     mode: str | None = None             # filter mode; None: nav/defaults.toml's
-    out: Path | None = None             # None: logs/<run-id>.mcap
+    out: Path | None = None             # a file or a directory (recorder.log_path); None:
+                                        # logs/<run-id>.mcap
     connect: tuple[str, ...] = ()       # router endpoints; empty: an embedded router
     run_id: str | None = None           # None: made from the profile, seed and a random tag
     truth_rate_hz: float = DEFAULT_TRUTH_RATE_HZ
@@ -113,8 +115,7 @@ def fly(opts: FlyOptions, err=None):
     ensure_generated()      # once here, not raced by three children
     run_id = opts.run_id or make_run_id(profile.name, opts.seed)
     keys = RunKeys(run_id)
-    mcap = Path(opts.out or Path('logs') / f'{run_id}.mcap')
-    mcap.parent.mkdir(parents=True, exist_ok=True)
+    mcap = _new_log(opts.out, run_id)
     endpoints = opts.connect or (free_local_endpoint(),)
     argvs = {role: _argv(role, profile, opts, keys, endpoints, mcap) for role in ROLES}
     progress = _Progress(err, opts)
@@ -163,6 +164,20 @@ def fly(opts: FlyOptions, err=None):
         return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids,
                          cpu_s=cpu, forked=forked)
     return FlyResult(run_id, mcap, None, wall, pids, runlog, cpu, forked)
+
+
+def _new_log(out, run_id):
+    """The file the recorder is to write (recorder.log_path), checked before anything
+    starts: not there yet, its directory made."""
+    path = Path('logs') / f'{run_id}.mcap' if out is None else log_path(str(out), run_id)
+    if path.exists():
+        raise log_exists(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise LogError(f"{path}: cannot make its directory {path.parent}: {e.strerror}") \
+            from None
+    return path
 
 
 def _argv(role, profile, opts, keys, endpoints, mcap):
@@ -392,8 +407,9 @@ def add_arguments(p):
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
     p.add_argument('--filter', choices=MODES, dest='filter_mode',
                    help='filter mode (default: nav/defaults.toml)')
-    p.add_argument('--out', type=Path, metavar='FILE.mcap',
-                   help='the MCAP to write (default logs/<run-id>.mcap)')
+    p.add_argument('--out', type=Path, metavar='FILE.mcap|DIR/',
+                   help='the MCAP to write, or a directory to write it in (default '
+                        'logs/<run-id>.mcap); an existing file is never written over')
     p.add_argument('--connect', action='append', metavar='ENDPOINT',
                    help='use this zenoh router instead of an embedded one (repeatable)')
     add_config_argument(p)

@@ -120,7 +120,7 @@ class McapWriter:
 
     def __init__(self, path, library):
         self.path = str(path)
-        self._file = open(self.path, 'wb', buffering=0)
+        self._file = open(self.path, 'xb', buffering=0)     # never over a file already there
         self._offset = 0
         self._zstd = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._schemas = {}                              # name -> id

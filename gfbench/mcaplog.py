@@ -133,13 +133,23 @@ def _json_each(rows):
     return control.encode(rows)[1:-1].replace(b'},{', b'}\n{').split(b'\n')
 
 
+def log_exists(path):
+    return LogError(f"{path}: a file is there already, and a log is never written over one: "
+                    f"give another name, or move that file")
+
+
 class LogWriter:
     """A run log being written: each call logs a batch of one topic's messages
     (mcapfile.McapWriter), registering its channel and schema on first use."""
 
     def __init__(self, path, library='gfbench'):
         self.path = str(path)
-        self._mcap = McapWriter(self.path, library)
+        try:
+            self._mcap = McapWriter(self.path, library)
+        except FileExistsError:
+            raise log_exists(self.path) from None
+        except OSError as e:
+            raise LogError(f"{self.path}: cannot create the log: {e.strerror}") from None
         self._channels = {}
 
     def _write(self, topic, schema, datas, times_ns, seqs=None):

@@ -10,6 +10,7 @@ QUIET_S). SIGINT/SIGTERM finish the file early.
 """
 import signal
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -226,9 +227,22 @@ class Recorder:
             self.log_file.close()
 
 
+LOGS = 'logs/'
+
+
+def log_path(out, run_id):
+    """The file to record run_id into: out itself, or, where out is a directory (one that
+    exists, or a path ending in /), <run-id>-<UTC time>.mcap in it: so a run id used again
+    (docker compose's default, say) starts a log of its own; none is written over (mcaplog)."""
+    if out.endswith('/') or Path(out).is_dir():
+        return Path(out) / f"{run_id}-{time.strftime('%Y%m%dT%H%M%SZ', time.gmtime())}.mcap"
+    return Path(out)
+
+
 def add_arguments(p):
-    p.add_argument('--out', required=env('OUT') is None, default=env('OUT'), type=Path,
-                   metavar='FILE.mcap', help='the MCAP file to write (default $GFBENCH_OUT)')
+    p.add_argument('--out', default=env('OUT', LOGS), metavar='FILE.mcap|DIR/',
+                   help=f'the MCAP file to write, or a directory to write it in (default '
+                        f'$GFBENCH_OUT, else {LOGS}); an existing file is never written over')
     add_process_arguments(p)
 
 
@@ -238,9 +252,12 @@ def run(args):
         signal.signal(sig, lambda *_: stop.set())     # finish the file, then exit
 
     def body(session, keys, log):
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        summary = Recorder(session, keys, args.out, log).run(stop)
-        log(f"wrote {args.out}: {sum(r['received'] for r in summary['streams'].values())} "
+        path = log_path(args.out, keys.run_id)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        recorder = Recorder(session, keys, path, log)
+        log(f"recording run {keys.run_id} into {path}")
+        summary = recorder.run(stop)
+        log(f"wrote {path}: {sum(r['received'] for r in summary['streams'].values())} "
             f"messages, {summary['malformed_total']} malformed samples")
     return run_process(ROLE, args, body)
 

@@ -12,6 +12,7 @@ import pytest
 
 from gfbench.bus import bus_config
 from gfbench.cli import build_parser
+from gfbench.recorder import log_path
 
 ROOT = Path(__file__).resolve().parent.parent
 ROLES = {'router': 'router', 'bench': 'bench', 'nav': 'nav', 'recorder': 'record'}
@@ -82,8 +83,10 @@ def test_compose_file_has_four_roles_on_one_image(compose_config):
         assert env['GFBENCH_CONNECT'] == 'tcp/router:7447', name
         assert env['GFBENCH_RUN_ID'] == 'compose', name
         assert 'router' in services[name]['depends_on'], name
-    # the recorder writes into ./logs on the host; the bench flies the default profile
-    assert services['recorder']['environment']['GFBENCH_OUT'] == '/app/logs/compose.mcap'
+    # the recorder writes into ./logs on the host, a new file each run (recorder.log_path:
+    # `docker compose up` again on the default run id must not meet its last log); the
+    # bench flies the default profile
+    assert services['recorder']['environment']['GFBENCH_OUT'] == '/app/logs/'
     assert [(v['source'], v['target']) for v in services['recorder']['volumes']] == \
         [(str(ROOT / 'logs'), '/app/logs')]
     assert services['bench']['environment']['GFBENCH_PROFILE'] == 'c172x-takeoff-pattern'
@@ -92,9 +95,8 @@ def test_compose_file_has_four_roles_on_one_image(compose_config):
 def test_the_run_and_base_image_come_from_the_environment(compose_config):
     services = compose_config(GFBENCH_RUN_ID='r7', GFBENCH_PROFILE='f16-bank-reversals',
                               GFBENCH_SEED='42', BASE_IMAGE='python:3.12-slim')
-    # one variable sets the run id of every client and names the recorder's MCAP after it
+    # one variable sets the run id of every client (the recorder names its MCAP after it)
     assert {services[n]['environment']['GFBENCH_RUN_ID'] for n in CLIENTS} == {'r7'}
-    assert services['recorder']['environment']['GFBENCH_OUT'] == '/app/logs/r7.mcap'
     # the bench's profile and seed, and the image's base, are the caller's
     bench = services['bench']['environment']
     assert (bench['GFBENCH_PROFILE'], bench['GFBENCH_SEED']) == ('f16-bank-reversals', '42')
@@ -139,7 +141,7 @@ def test_every_service_is_a_gfbench_command_line_that_reaches_the_router(compose
         assert parsed[name].run_id == 'compose', name
     # what each process does came through as well: the recorder's file, the bench's profile
     # and seed, the bridge's UDP destination
-    assert parsed['recorder'].out == Path('/app/logs/compose.mcap')
+    assert log_path(parsed['recorder'].out, 'compose').parent == Path('/app/logs')
     assert (parsed['bench'].profile, parsed['bench'].seed) == ('c172x-takeoff-pattern', 1)
     assert parsed['bridge'].udp == ('host.docker.internal', 14550)
 

@@ -21,7 +21,7 @@ from gfbench.bus import BusError, RunKeys, free_local_endpoint
 from gfbench.flow import parse_ack
 from gfbench.fly import CONSUMER_NICE, FlyOptions, fly
 from gfbench.launch import Forker
-from gfbench.mcaplog import read_run
+from gfbench.mcaplog import LogError, read_run
 from gfbench.wire import Encoder, imu_records
 from test_truth import air_start
 from test_wire import frame_with_id
@@ -162,6 +162,14 @@ def test_a_flight_that_fails_mid_run_names_the_bench_and_keeps_the_log(tmp_path)
     docs = [json.loads(data) for topic, data in messages if topic == 'control']
     assert any(d['type'] == 'error' and d['role'] == 'bench' and 'stall' in d['message']
                for d in docs), docs
+
+
+def test_fly_refuses_an_out_file_that_is_there_before_it_starts_anything(tmp_path):
+    kept = tmp_path / 'kept.mcap'
+    kept.write_bytes(b'a finished run')
+    with pytest.raises(LogError, match='kept.mcap: a file is there already'):
+        fly(FlyOptions(out=kept))
+    assert kept.read_bytes() == b'a finished run'
 
 
 def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_path):

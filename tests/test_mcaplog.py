@@ -3,7 +3,9 @@ and foreign files are read as far as they go or refused clearly."""
 import io
 import json
 import math
+import re
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +18,7 @@ from bus_fixtures import bench_payloads, offline, published, short_profile  # no
 from test_wire import assert_same_fixes
 from gfbench import control
 from gfbench.mcaplog import LogError, LogWriter, read_run, sigma_enu_m
-from gfbench.recorder import Recording
+from gfbench.recorder import Recording, log_path
 from gfbench.wire import (STREAMS, Encoder, codec, decode, innovation_records, nav_records,
                           truth_records)
 
@@ -129,6 +131,25 @@ def test_a_recording_cut_short_never_tells_the_bench_it_is_done(bus, tmp_path):
     assert dones and not any(dones)
     log = read_run(tmp_path / 'cut.mcap')
     assert "the recorder was stopped before the run was over" in log.problems
+
+
+def test_a_log_is_never_written_over_a_file(recorded, tmp_path):
+    path = tmp_path / 'kept.mcap'
+    path.write_bytes(recorded[0].read_bytes())
+    # a recorder given a finished run's name (fly --run-id R twice, say) must not empty it
+    with pytest.raises(LogError, match=r'kept.mcap: a file is there already'):
+        LogWriter(path)
+    assert path.read_bytes() == recorded[0].read_bytes()
+    with pytest.raises(LogError, match=r'x.mcap: cannot create the log: No such file'):
+        LogWriter(tmp_path / 'no-such-dir' / 'x.mcap')
+
+
+def test_a_recorder_given_a_directory_names_the_log_after_the_run_and_the_time(tmp_path):
+    assert log_path(str(tmp_path / 'r.mcap'), 'r7') == tmp_path / 'r.mcap'
+    for out in (str(tmp_path), 'logs/'):         # a directory there, or one to be made
+        path = log_path(out, 'r7')
+        assert path.parent == Path(out)
+        assert re.fullmatch(r'r7-\d{8}T\d{6}Z\.mcap', path.name), path.name
 
 
 def test_the_log_has_foxglove_tracks_and_run_metadata(recorded):
