@@ -22,7 +22,7 @@ from .flow import Acker, Presence, announce, parse_ack
 from .integrity import BusHealth
 from .mcaplog import LogWriter, sigma_enu_m
 from .proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
-from .wire import STREAMS, MalformedFrame, codec, decode
+from .wire import STREAMS, MalformedFrame, codec, decode, times_s
 
 ROLE = 'record'
 QUIET_S = 1.0
@@ -72,7 +72,7 @@ class Recording:
             self.health.observe_run(topic, records['seq'])
         else:                       # HIL messages: the stream's MAVLink header seq
             seqs = [self.health.observe(topic, s, bits=8)[0] for s in header_seqs]
-        t_s = (records['t_s'] if 't_s' in c.fieldnames else records['time_usec'] * 1e-6).tolist()
+        t_s = times_s(records, c).tolist()
         self.t_s = t_s[-1]
         self.out.frames(topic, c, records, t_s, seqs)
         self._track(topic, records, t_s)

@@ -38,7 +38,10 @@ MAX_SENSORS = 12                    # array length of GF_IMU.accel and of the na
 STREAMS = {'imu': 'GF_IMU', 'gps': 'HIL_GPS', 'truth': 'GF_TRUTH',
            'truth/hil': 'HIL_STATE_QUATERNION', 'nav/state': 'GF_NAV_STATE',
            'nav/sigma': 'GF_NAV_SIGMA', 'nav/innovation': 'GF_NAV_INNOVATION'}
-MALFORMED_KINDS = ('garbage', 'bad_crc', 'unknown_id', 'truncated', 'unexpected')
+MALFORMED_KINDS = ('garbage', 'bad_crc', 'unknown_id', 'truncated', 'unexpected', 'bad_time')
+# a frame's sim time must be one the log can hold (MCAP log times: uint64 ns, < 1.8e10 s):
+# 1e9 s is 31 years of flight, so an intact frame outside [0, 1e9) s is a sender's fault
+MAX_T_S = 1e9
 _IU = np.triu_indices(6)
 _INT16 = (-32768, 32767)
 _UINT16_UNKNOWN = 65535             # HIL_GPS eph, epv, cog: "unknown"
@@ -91,7 +94,20 @@ def decode(payload, stream):
         if parts:
             records = np.concatenate([r for r, _ in parts])
             seqs = [s for _, (s,) in parts]
+    if len(records):
+        t_s = times_s(records, c)
+        bad = ~((t_s >= 0.0) & (t_s < MAX_T_S))         # (NaN is neither)
+        if bad.any():
+            errors += [MalformedFrame('bad_time', f"{c.name} with sim time {t:g} s, expected "
+                                      f"0 <= t < {MAX_T_S:g} s") for t in t_s[bad].tolist()]
+            records, seqs = records[~bad], [q for q, b in zip(seqs, bad.tolist()) if not b]
     return records, seqs, errors
+
+
+def times_s(records, c):
+    """The sim times (s) of wire records of codec c: their t_s, or the HIL messages'
+    time_usec."""
+    return records['t_s'] if 't_s' in c.fieldnames else records['time_usec'] * 1e-6
 
 
 def _padded(values, what):

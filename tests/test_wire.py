@@ -9,10 +9,10 @@ from bench.sensors import GPS_DTYPE, GpsReceiver, gps_fixes
 from bench.truth import TRUTH_DTYPE
 from gfbench.integrity import LOG_FIRST, BusHealth, SeqTracker
 from gfbench.mavdialect import dialect
-from gfbench.wire import (MAX_SENSORS, Encoder, GpsContext, MalformedFrame, WireError, decode,
-                          gps_from, gps_records, hil_records, imu_records, innovation_records,
-                          innovations_from, message_id, nav_from, nav_records, truth_from,
-                          truth_records)
+from gfbench.wire import (MAX_SENSORS, MAX_T_S, Encoder, GpsContext, MalformedFrame, WireError,
+                          decode, gps_from, gps_records, hil_records, imu_records,
+                          innovation_records, innovations_from, message_id, nav_from,
+                          nav_records, truth_from, truth_records)
 from nav.states import INNOVATION_DTYPE, nav_dtype
 from nav.sensor_spec import G0
 
@@ -142,6 +142,8 @@ def test_nav_state_round_trip_is_bit_exact(m):
             size = 4 * max(int(np.prod(dt[name].shape)), 1)
             rec[name] = awkward_doubles(size).reshape((4,) + dt[name].shape)
     rec['aligning'] = [True, False, True, False]
+    # times the wire takes (decode refuses others: bad_time), awkward as they come
+    rec['t_s'] = [0.0, 5e-324, 0.1, np.nextafter(MAX_T_S, 0)]
     state, sigma = nav_records(42, rec)
     back = nav_from(over_the_wire(state, 'nav/state'), over_the_wire(sigma, 'nav/sigma'))
     # the solution and its sigmas in doubles: bus and offline nav outputs compare as is
@@ -198,6 +200,7 @@ def test_malformed_samples_are_classified_and_counted():
         'unknown_id': [frame_with_id(99999)],
         'truncated': [good[:-3], good[:5], b''],
         'unexpected': [gps],
+        'bad_time': [Encoder('imu').frames(imu_records(0, [-1.0], np.ones((1, 6)), [0]))],
     }
     samples['garbage'] = [s for s in samples['garbage'] if s[:1] != b'\xfd']   # random: not a frame
     health = BusHealth(log=lambda msg: None)
@@ -214,6 +217,23 @@ def test_malformed_samples_are_classified_and_counted():
     records, seqs, errors = decode(good + bytes(bad_crc) + good2 + b'\x00', 'imu')
     assert records['seq'].tolist() == [0, 1] and seqs == [0, 1]
     assert [e.kind for e in errors] == ['garbage', 'bad_crc']
+
+
+def test_an_intact_frame_with_a_sim_time_the_log_cannot_hold_is_malformed():
+    # a frame whose CRC is right but whose time is negative, not a number, or beyond what
+    # an MCAP log time holds (uint64 ns) would make the recorder fail on the whole chunk
+    # it is in: each such frame is skipped like a damaged one, the rest of its batch kept
+    t_s = [0.0, -0.01, 0.02, float('nan'), 2e9, 0.05]
+    records, _, errors = decode(Encoder('imu').frames(
+        imu_records(0, t_s, np.ones((6, 6)), np.zeros(6, int))), 'imu')
+    assert records['seq'].tolist() == [0, 2, 5]
+    assert [e.kind for e in errors] == ['bad_time'] * 3
+    assert 'GF_IMU with sim time -0.01 s' in str(errors[0])
+    fixes = np.zeros(2, GPS_DTYPE)
+    fixes['t_s'] = [1.0, 2e10]                        # time_usec, a uint64, of 2e16
+    records, seqs, errors = decode(Encoder('gps').frames(gps_records(fixes)), 'gps')
+    assert records['time_usec'].tolist() == [1_000_000] and seqs == [0]
+    assert [e.kind for e in errors] == ['bad_time']
 
 
 def test_a_flood_of_garbage_on_one_stream_does_not_hide_garbage_on_another():
