@@ -25,7 +25,7 @@ import orjson
 from bench.profile import parse_profile
 from nav.states import AirStart, GroundStart, NavState
 
-from .wire import GpsContext
+from .wire import GpsContext, MAX_T_S, valid_time
 
 GPS_SIGMAS = ('sigma_lat_rad', 'sigma_lon_rad', 'sigma_h_m', 'sigma_v_mps')
 PACKAGES = ('gfbench', 'jsbsim', 'numpy', 'numba', 'pymavlink', 'eclipse-zenoh', 'mcap',
@@ -42,15 +42,56 @@ def encode(doc):
     return orjson.dumps(doc, option=orjson.OPT_SERIALIZE_NUMPY)
 
 
+_NUMBER, _LIST, _OBJECT = (int, float), list, dict
+# what each type of document must hold for its readers (recorder, nav, fly): a document
+# without it is malformed, counted and skipped, not a reader's crash
+_FIELDS = {
+    'start': {'run_id': str, 'profile_name': str, 'profile_text': str, 'seed': int,
+              'grade': str, 'filter': str, 'imu_rate_hz': _NUMBER, 'imu_samples': int,
+              'gps': _OBJECT, 'air_start': (_OBJECT, type(None)), 'window': int,
+              'consumers': _LIST, 'truth_every': int},
+    'end': {'run_id': str, 'published': _OBJECT},
+    'error': {'message': str},
+}
+
+
 def decode(payload):
+    """The control document in payload (checked: check()); ControlError if it is none."""
     try:
         doc = orjson.loads(payload)
     except orjson.JSONDecodeError as e:
         raise ControlError(f"not a JSON document: {e}") from None
+    check(doc)
+    return doc
+
+
+def check(doc):
+    """ControlError naming what is missing or wrong, unless doc is a whole control
+    document of its type."""
     if not isinstance(doc, dict) or not isinstance(doc.get('type'), str) \
             or not isinstance(doc.get('role'), str):
         raise ControlError("expected a JSON object with string 'type' and 'role'")
-    return doc
+    fields = _FIELDS.get(doc['type'])
+    if fields is None:
+        raise ControlError(f"a document of type {doc['type']!r}: expected one of "
+                           f"{', '.join(_FIELDS)}")
+    what = f"{doc['type']} document of {doc['role']!r}"
+    missing = [k for k in fields if k not in doc]
+    if missing:
+        raise ControlError(f"{what} lacks {', '.join(missing)}")
+    for key, kind in fields.items():
+        value = doc[key]
+        # (a bool is an int to Python, never one here)
+        if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+            raise ControlError(f"{what}: {key} {value!r} is not of the expected type")
+    t_s = doc.get('t_s')
+    if t_s is not None and not (isinstance(t_s, _NUMBER) and valid_time(t_s)):
+        raise ControlError(f"{what}: t_s {doc['t_s']!r}: expected a sim time "
+                           f"0 <= t < {MAX_T_S:g} s, or null")
+    counts = doc.get('published', {})
+    if doc['type'] == 'end' and not all(
+            isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in counts.values()):
+        raise ControlError(f"{what}: published {counts!r}: expected a count >= 0 per stream")
 
 
 def versions():
@@ -127,11 +168,7 @@ class RunStart:
     def from_document(cls, doc):
         if doc.get('type') != 'start':
             raise ControlError(f"expected a start document, got type {doc.get('type')!r}")
-        missing = [k for k in ('run_id', 'profile_name', 'profile_text', 'seed', 'grade',
-                               'filter', 'imu_rate_hz', 'imu_samples', 'gps', 'window',
-                               'consumers', 'truth_every') if k not in doc]
-        if missing:
-            raise ControlError(f"start document lacks {', '.join(missing)}")
+        check(doc)
         return cls(doc, profile_from_text(doc['profile_text'], doc['profile_name']))
 
     @property

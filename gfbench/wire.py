@@ -96,12 +96,17 @@ def decode(payload, stream):
             seqs = [s for _, (s,) in parts]
     if len(records):
         t_s = times_s(records, c)
-        bad = ~((t_s >= 0.0) & (t_s < MAX_T_S))         # (NaN is neither)
+        bad = ~valid_time(t_s)
         if bad.any():
             errors += [MalformedFrame('bad_time', f"{c.name} with sim time {t:g} s, expected "
                                       f"0 <= t < {MAX_T_S:g} s") for t in t_s[bad].tolist()]
             records, seqs = records[~bad], [q for q, b in zip(seqs, bad.tolist()) if not b]
     return records, seqs, errors
+
+
+def valid_time(t_s):
+    """Whether t_s (s, or an array of them) is a sim time a log can hold (not NaN)."""
+    return (t_s >= 0.0) & (t_s < MAX_T_S)
 
 
 def times_s(records, c):

@@ -43,8 +43,9 @@ def test_start_document_rebuilds_the_profile_and_the_gps_context(short_profile):
 
 
 def test_non_finite_numbers_become_null():
-    doc = control.decode(control.encode({'type': 'end', 'role': 'nav', 'x': [math.nan, 1.5],
-                                         'y': {'z': math.inf}}))
+    doc = control.decode(control.encode(control.end_document('nav', 'r1', 1.0, {},
+                                                             x=[math.nan, 1.5],
+                                                             y={'z': math.inf})))
     # JSON has no NaN: null, so any JSON reader (Foxglove) can read the documents
     assert doc['x'] == [None, 1.5] and doc['y'] == {'z': None}
 
@@ -55,6 +56,28 @@ def test_non_finite_numbers_become_null():
 def test_bad_documents_are_refused_clearly(payload, what):
     with pytest.raises(control.ControlError, match=what):
         control.decode(payload)
+
+
+END = {'type': 'end', 'role': 'bench', 'run_id': 'r1', 't_s': 2.0, 'published': {'imu': 5}}
+
+
+@pytest.mark.parametrize('doc, what', [
+    ({'type': 'begin', 'role': 'bench'}, "type 'begin': expected one of start, end, error"),
+    ({'type': 'end', 'role': 'bench'}, "end document of 'bench' lacks run_id, published"),
+    ({**END, 'published': 5}, "published 5 is not of the expected type"),
+    ({**END, 'published': {'imu': -1}}, "published .*: expected a count >= 0 per stream"),
+    ({**END, 'published': {'imu': True}}, "expected a count >= 0 per stream"),
+    ({**END, 't_s': -1.0}, r"t_s -1.0: expected a sim time 0 <= t < 1e\+09 s, or null"),
+    ({**END, 't_s': 'soon'}, "t_s 'soon': expected a sim time"),
+    ({'type': 'error', 'role': 'nav', 't_s': None}, "error document of 'nav' lacks message"),
+    ({'type': 'start', 'role': 'bench'}, 'start document .* lacks run_id, profile_name'),
+])
+def test_incomplete_or_ill_typed_documents_are_refused_naming_what_is_wrong(doc, what):
+    # a reader (the recorder, the nav) would otherwise fail on the first key it looks up,
+    # ending the run on one stray document; refused, it is counted as malformed and skipped
+    with pytest.raises(control.ControlError, match=what):
+        control.decode(control.encode(doc))
+    control.decode(control.encode(END))          # the whole document is taken
 
 
 def test_a_start_document_must_be_complete():

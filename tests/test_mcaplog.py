@@ -133,6 +133,28 @@ def test_a_recording_cut_short_never_tells_the_bench_it_is_done(bus, tmp_path):
     assert "the recorder was stopped before the run was over" in log.problems
 
 
+def test_stray_documents_on_control_and_ack_are_counted_and_skipped(bus, tmp_path):
+    traffic, _ = bus
+    junk = [('control', b'{"type": "end", "role": "bench"}'),       # no counts
+            ('control', b'{"type": "end", "role": "nav", "run_id": "x", "published": 5}'),
+            ('control', b'{"type": "start", "role": "bench"}'),     # no run at all
+            ('control', b'{"type": "error", "role": "nav", "message": "m", "t_s": -1}'),
+            ('ack/nav', b'{"imu": 5, "done": false, "t_s": -1e30}')]   # no log time
+    out = LogWriter(tmp_path / 'stray.mcap')
+    rec = Recording(out, lambda n, t, done: None, lambda text: None)
+    # before the real start document, and again in the middle of the run
+    middle = len(traffic) // 2
+    for topic, payload in traffic[:1] + junk + traffic[1:middle] + junk + traffic[middle:]:
+        rec.handle(topic, payload)
+    # none of them ended or broke the run: it completes, and each is counted where it came
+    assert rec.complete()
+    summary = rec.finish()
+    out.close()
+    assert summary['malformed_total'] == 2 * len(junk) + N_GARBAGE     # (and bus_traffic's)
+    log = read_run(tmp_path / 'stray.mcap')
+    assert not log.truncated and log.problems == ()
+
+
 def test_a_log_is_never_written_over_a_file(recorded, tmp_path):
     path = tmp_path / 'kept.mcap'
     path.write_bytes(recorded[0].read_bytes())
