@@ -461,10 +461,13 @@ def _report(result, as_json):
 
 def bus_lines(messages):
     """Sequence checks on the bus, as the recorder and the nav saw them."""
+    def row(r):
+        reordered = '?' if r['reordered'] is None else r['reordered']
+        twice = f", {r['duplicates']} twice" if r.get('duplicates') else ''
+        return f"{r['received']} ({r['lost']} lost, {reordered} reordered{twice})"
+
     def streams(rows, names):
-        return ', '.join(f"{n} {rows[n]['received']} ({rows[n]['lost']} lost, "
-                         f"{'?' if rows[n]['reordered'] is None else rows[n]['reordered']} "
-                         "reordered)" for n in names if n in rows)
+        return ', '.join(f"{n} {row(rows[n])}" for n in names if n in rows)
     lines = [f"recorder received: {streams(messages['streams'], messages['streams'])}"]
     nav = messages['nav']
     if nav:

@@ -3,9 +3,11 @@
 A receiver counts every sample that is not exactly one well-formed frame of the stream's
 message (wire.MalformedFrame), logs the first few, and skips them. Sequence numbers reveal
 the rest: a gap is a loss (until the missing number turns up late, which makes it a
-reordering), a number below the next expected one is a reordering. At the end, the
-publishers' counts (their end documents) settle the losses.
+reordering), a number below the next expected one is a reordering, a number seen before a
+duplicate. At the end, the publishers' counts (their end documents) settle the losses:
+published - distinct numbers received.
 """
+import bisect
 from collections import Counter
 
 import numpy as np
@@ -26,24 +28,32 @@ def log_first(log, n, text, what):
 
 
 class SeqTracker:
-    """Sequence numbers of one stream, 32-bit or 8-bit (a MAVLink header seq) unwrapped."""
+    """Sequence numbers of one stream, 32-bit or 8-bit (a MAVLink header seq) unwrapped:
+    what arrived (each index once), late (new, but below a higher one seen) and twice."""
 
     def __init__(self, bits=32):
         self.modulus = 1 << bits
         self.next = 0               # one past the highest index seen
-        self.received = 0
+        self.received = 0           # distinct indices: a repeat must not hide a loss
         self.reordered = 0
+        self.duplicates = 0
+        # the indices seen, as sorted disjoint runs [start, end): one run while none is lost
+        self._starts, self._ends = [], []
 
     def observe(self, seq):
-        """(absolute index, late): late when a higher index has already been seen."""
+        """(absolute index, late): late when a higher index, or this one, has already been
+        seen (a repeat is late too: a receiver drops both)."""
         if self.modulus == 1 << 32:
             index = seq
         else:
             # nearest index to the next expected one with this residue
             d = (seq - self.next) % self.modulus
             index = self.next + (d if d < self.modulus // 2 else d - self.modulus)
-        self.received += 1
         late = index < self.next
+        if not self._add(index, index + 1):
+            self.duplicates += 1
+            return index, True
+        self.received += 1
         if late:
             self.reordered += 1
         else:
@@ -52,23 +62,41 @@ class SeqTracker:
 
     def observe_run(self, seqs):
         """Late flags (bool array) of 32-bit numbers seqs received in this order: observe()
-        of each, at once (the IMU's 100 samples a second)."""
+        of each, at once for the usual run of consecutive numbers from the next expected
+        on (the IMU's 100 samples a second)."""
         if self.modulus != 1 << 32:
             raise ValueError("observe_run takes 32-bit sequence numbers (their own indices)")
         seqs = np.asarray(seqs, dtype=np.int64)
-        if not len(seqs):
-            return np.zeros(0, bool)
-        # the next expected number before each: one past the highest seen so far
-        expected = np.maximum.accumulate(np.concatenate([[self.next], seqs[:-1] + 1]))
-        late = seqs < expected
-        self.received += len(seqs)
-        self.reordered += int(late.sum())
-        self.next = max(self.next, int(seqs.max()) + 1)
-        return late
+        if len(seqs) and seqs[0] >= self.next and (np.diff(seqs) == 1).all():
+            self._add(int(seqs[0]), int(seqs[-1]) + 1)
+            self.received += len(seqs)
+            self.next = int(seqs[-1]) + 1
+            return np.zeros(len(seqs), bool)
+        return np.array([self.observe(q)[1] for q in seqs.tolist()], bool)
+
+    def _add(self, start, end):
+        """Mark [start, end) seen: one index anywhere, or a run from the next expected index
+        on (so only start can have been seen before). False if start was."""
+        i = bisect.bisect_right(self._starts, start) - 1
+        if i >= 0 and start < self._ends[i]:
+            return False
+        joins_left = i >= 0 and self._ends[i] == start
+        joins_right = i + 1 < len(self._starts) and self._starts[i + 1] == end
+        if joins_left and joins_right:
+            self._ends[i] = self._ends.pop(i + 1)
+            del self._starts[i + 1]
+        elif joins_left:
+            self._ends[i] = end
+        elif joins_right:
+            self._starts[i + 1] = start
+        else:
+            self._starts.insert(i + 1, start)
+            self._ends.insert(i + 1, end)
+        return True
 
     @property
     def missing(self):
-        return max(self.next - self.received, 0)
+        return self.next - self.received
 
 
 class BusHealth:
@@ -119,7 +147,8 @@ class BusHealth:
         streams = {}
         for name in sorted(set(self.seq) | set(published)):
             t = self.seq.get(name) or SeqTracker()
-            row = {'received': t.received, 'reordered': t.reordered}
+            row = {'received': t.received, 'reordered': t.reordered,
+                   'duplicates': t.duplicates}
             if name in published:
                 row['published'] = published[name]
                 row['lost'] = max(published[name] - t.received, 0)

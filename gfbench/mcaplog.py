@@ -338,9 +338,15 @@ def _messages(path, log, ends, summaries, problems):
     for role in ('bench', 'nav'):
         if role in ends:
             published.update(ends[role].get('published', {}))
+    # the recorder's own sequence checks, in its closing summary
+    seen = summaries[-1]['streams'] if summaries else None
     streams = {}
     for topic in _DATA_TOPICS:
-        row = {'received': log.counts[topic]}
+        checked = seen.get(topic, {}) if seen else {}
+        # a frame that came twice is in the log twice, and must not stand in for a lost one
+        # (a log without its summary cannot tell)
+        row = {'received': log.counts[topic] - checked.get('duplicates', 0),
+               'reordered': checked.get('reordered'), 'duplicates': checked.get('duplicates')}
         if topic in published:
             row['published'] = published[topic]
             row['lost'] = max(published[topic] - row['received'], 0)
@@ -349,13 +355,9 @@ def _messages(path, log, ends, summaries, problems):
                                 "messages are missing from the log")
         streams[topic] = row
     malformed = Counter(d['kind'] for d in _json(path, log, 'bus/malformed'))
-    # the recorder's own sequence checks, in its closing summary
-    seen = summaries[-1]['streams'] if summaries else None
-    for topic, row in streams.items():
-        row['reordered'] = seen[topic]['reordered'] if seen and topic in seen else None
     nav_end = ends.get('nav')
     return {'published': sum(published.get(t, 0) for t in _DATA_TOPICS),
-            'received': sum(log.counts[t] for t in _DATA_TOPICS),
+            'received': sum(row['received'] for row in streams.values()),
             'lost': sum(row.get('lost', 0) for row in streams.values()),
             'malformed': sum(malformed.values()),
             'reordered': sum(r['reordered'] or 0 for r in streams.values()) if seen else None,

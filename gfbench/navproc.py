@@ -15,7 +15,7 @@ Bus samples are batches of frames (wire); what the nav publishes goes out batche
 way: whatever one incoming batch produced, one bus sample per stream. Malformed frames (and
 GF_IMU frames whose count is not the run's array size) are counted and skipped (integrity);
 IMU samples that arrive after a later one are dropped and counted as reordered (the filter
-integrates in sample order). The samples of a batch are checked at once and go to the runner
+integrates in sample order), and so are those that arrive twice (counted as duplicates). The samples of a batch are checked at once and go to the runner
 in runs (each piece that needs the same fixes), not one by one. NavFeed is that logic alone,
 with no bus: tests drive it with payloads in any order.
 """
@@ -119,7 +119,7 @@ class NavFeed:
                 records = records[~wrong]
             late = self.health.observe_run('imu', records['seq'])
             for seq in records['seq'][late].tolist():
-                self.log(f"IMU sample {seq} arrived after later ones: dropped")
+                self.log(f"IMU sample {seq} arrived after later ones, or twice: dropped")
             if late.any():
                 records = records[~late]
             if len(records):

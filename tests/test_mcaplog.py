@@ -155,6 +155,25 @@ def test_stray_documents_on_control_and_ack_are_counted_and_skipped(bus, tmp_pat
     assert not log.truncated and log.problems == ()
 
 
+def test_a_batch_that_came_twice_does_not_hide_one_that_never_came(bus, tmp_path):
+    traffic, counts = bus
+    imu = [i for i, (topic, payload) in enumerate(traffic)
+           if topic == 'imu' and decode(payload, 'imu')[0].size]
+    twice, never = imu[5], imu[20]
+    sent = [item for i, item in enumerate(traffic) if i != never]
+    sent.insert(twice + 1, traffic[twice])
+    out = LogWriter(tmp_path / 'dup.mcap')
+    rec = Recording(out, lambda n, t, done: None, lambda text: None)
+    for topic, payload in sent:
+        rec.handle(topic, payload)
+    rec.finish()
+    out.close()
+    row = read_run(tmp_path / 'dup.mcap').messages['streams']['imu']
+    # as many IMU frames in the log as were published, and yet a batch of them is lost
+    assert (row['received'], row['lost'], row['duplicates']) == \
+        (counts['imu'] - TRUTH_EVERY, TRUTH_EVERY, TRUTH_EVERY)
+
+
 def test_a_log_is_never_written_over_a_file(recorded, tmp_path):
     path = tmp_path / 'kept.mcap'
     path.write_bytes(recorded[0].read_bytes())

@@ -152,13 +152,16 @@ def test_a_run_of_sequence_numbers_is_tracked_as_one_at_a_time():
     for i in rng.integers(0, 1990, 60):
         seqs[i], seqs[i + rng.integers(1, 10)] = seqs[i + rng.integers(1, 10)], seqs[i]
     seqs = np.delete(seqs, rng.integers(0, 2000, 30))
+    repeated = rng.integers(0, len(seqs), 20)
+    seqs = np.insert(seqs, repeated + rng.integers(0, 5, 20), seqs[repeated])
     one, batch = SeqTracker(), SeqTracker()
     late_one = [one.observe(int(q))[1] for q in seqs]
     cuts = np.r_[0, np.cumsum(rng.integers(1, 60, len(seqs)))]
     late_batch = np.concatenate([batch.observe_run(seqs[a:b]) for a, b in zip(cuts, cuts[1:])])
     assert late_batch.tolist() == late_one and any(late_one)
-    assert (batch.next, batch.received, batch.reordered, batch.missing) == \
-           (one.next, one.received, one.reordered, one.missing)
+    assert (batch.next, batch.received, batch.reordered, batch.duplicates, batch.missing) == \
+           (one.next, one.received, one.reordered, one.duplicates, one.missing)
+    assert one.duplicates >= 1
 
 
 def test_imu_frames_for_another_array_are_counted_malformed(short_profile):

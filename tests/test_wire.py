@@ -263,6 +263,19 @@ def test_sequence_tracking_unwraps_8_bit_and_spots_gaps_and_reordering():
     assert t.missing == 9 and t.reordered == 1
 
 
+def test_a_repeated_sequence_number_does_not_hide_a_loss():
+    health = BusHealth(log=lambda msg: None)
+    # 2 is lost and 1 arrives twice: four frames for four published, and yet one is lost
+    late = health.observe_run('imu', [0, 1, 1, 3])
+    for seq in (5, 5, 4):                               # 8-bit header seqs the same way
+        health.observe('gps', seq, bits=8)
+    rows = health.summary({'imu': 4, 'gps': 6})['streams']
+    assert late.tolist() == [False, False, True, False]  # the repeat is dropped like a late one
+    assert (rows['imu']['lost'], rows['imu']['duplicates'], rows['imu']['reordered']) == (1, 1, 0)
+    # 0..3 never came, 4 came late
+    assert (rows['gps']['lost'], rows['gps']['duplicates'], rows['gps']['reordered']) == (4, 1, 1)
+
+
 def test_the_dialect_is_generated_at_first_use(tmp_path, monkeypatch):
     from gfbench import mavdialect
     monkeypatch.setattr(mavdialect, 'CACHE_DIR', tmp_path)
