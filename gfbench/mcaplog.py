@@ -111,8 +111,9 @@ def mavlink_schema(cls):
     lengths = dict(zip(cls.ordered_fieldnames, cls.array_lengths))
     props = {}
     for name, ftype in zip(cls.fieldnames, cls.fieldtypes):
+        # a float may be NaN or infinite (a diverged nav's state): JSON has null for it
         item = {'type': 'integer' if ftype in _INTEGER_TYPES else
-                ('string' if ftype == 'char' else 'number')}
+                ('string' if ftype == 'char' else ['number', 'null'])}
         unit = cls.fieldunits_by_name.get(name)
         if unit:
             item['description'] = unit
@@ -176,21 +177,30 @@ class LogWriter:
 
     def locations(self, topic, t_s, lat_rad, lon_rad, h_m, sigma_enu_m=None):
         """foxglove.LocationFix messages: times (s), positions (rad, rad, m) and, if known,
-        each one's east, north, up 1-sigma (m)."""
-        t = _ns_each(t_s)
+        each one's east, north, up 1-sigma (m). Its schema has numbers only: a position
+        that is not finite (a diverged nav) has no fix, an uncertainty that is not finite
+        is "unknown" (type 0)."""
         if sigma_enu_m is None:
             kind, covariances = 0, repeat([0.0] * 9)
         else:
             # float ** 2 (libm's pow), as the log has always had them, not numpy's x * x
             kind, covariances = 2, ([float(e) ** 2, 0.0, 0.0, 0.0, float(n) ** 2, 0.0, 0.0, 0.0,
                                      float(u) ** 2] for e, n, u in sigma_enu_m)
-        fixes = [{'timestamp': {'sec': t_ns // 1_000_000_000, 'nsec': t_ns % 1_000_000_000},
-                  'frame_id': 'wgs84', 'latitude': lat, 'longitude': lon, 'altitude': h,
-                  'position_covariance': cov, 'position_covariance_type': kind}
-                 for t_ns, lat, lon, h, cov in zip(t, np.degrees(lat_rad).tolist(),
-                                                   np.degrees(lon_rad).tolist(),
-                                                   np.asarray(h_m, float).tolist(), covariances)]
-        self._write(topic, LOCATION_FIX_SCHEMA, _json_each(fixes), t)
+        fixes, times = [], []
+        for t_ns, lat, lon, h, cov in zip(_ns_each(t_s), np.degrees(lat_rad).tolist(),
+                                          np.degrees(lon_rad).tolist(),
+                                          np.asarray(h_m, float).tolist(), covariances):
+            if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(h)):
+                continue
+            known = kind and all(map(math.isfinite, cov))
+            fixes.append({'timestamp': {'sec': t_ns // 1_000_000_000,
+                                        'nsec': t_ns % 1_000_000_000},
+                          'frame_id': 'wgs84', 'latitude': lat, 'longitude': lon, 'altitude': h,
+                          'position_covariance': cov if known else [0.0] * 9,
+                          'position_covariance_type': kind if known else 0})
+            times.append(t_ns)
+        if fixes:
+            self._write(topic, LOCATION_FIX_SCHEMA, _json_each(fixes), times)
 
     def malformed(self, topic, err, payload, t_s):
         self._write('bus/malformed', MALFORMED_SCHEMA, [control.encode(

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from jsonschema import Draft202012Validator
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
@@ -260,10 +261,45 @@ def test_nan_in_a_nav_state_reads_back_as_nan(tmp_path, recorded):
     out.frames('truth', codec('truth'), truth_records(0, run.truth[:1]), [0.0], [0])
     for topic, records in zip(('nav/state', 'nav/sigma'), nav_records(0, rec)):
         out.frames(topic, codec(topic), records, [0.0], [0])
+    out.locations('nav/fix', [0.0, 0.1], rec['lat_rad'].tolist() + [0.5], [0.1, 0.1],
+                  [100.0, 100.0], [(1.0, 2.0, 3.0), (1.0, math.nan, 3.0)])
     out.close()
     log = read_run(tmp_path / 'nan.mcap')
     # JSON has no NaN: the recorder writes null, the reader restores NaN (inf too)
     assert np.isnan(log.states['lat_rad'][0]) and np.isnan(log.states['sigma_v'][0][1])
+    # and the schemas say so: the null fields are valid; Foxglove's LocationFix has numbers
+    # only, so no fix for the NaN position and an unknown covariance for the NaN sigma
+    got = assert_valid_under_schemas((tmp_path / 'nan.mcap').read_bytes())
+    fixes = [json.loads(m[3]) for m in got['nav/fix']]
+    assert [(f['latitude'], f['position_covariance_type']) for f in fixes] == \
+        [(math.degrees(0.5), 0)]
+
+
+def assert_valid_under_schemas(data):
+    """Every schema of the log valid under JSON Schema draft 2020-12, every message valid
+    under its channel's; the messages by topic (messages_of)."""
+    schemas, channels, by_topic = {}, {}, defaultdict(list)
+    for rec in StreamReader(io.BytesIO(data), validate_crcs=True).records:
+        if isinstance(rec, Schema):
+            assert rec.encoding == 'jsonschema'
+            schema = json.loads(rec.data)
+            Draft202012Validator.check_schema(schema)
+            schemas[rec.id] = Draft202012Validator(schema)
+        elif isinstance(rec, Channel):
+            channels[rec.id] = (rec.topic, schemas[rec.schema_id])
+        elif isinstance(rec, Message):
+            topic, validator = channels[rec.channel_id]
+            doc = json.loads(rec.data)
+            errors = [e.message for e in validator.iter_errors(doc)]
+            assert not errors, (topic, errors[:3])
+            by_topic[topic].append((rec.log_time, rec.publish_time, rec.sequence, rec.data))
+    return by_topic
+
+
+def test_every_message_of_a_run_is_valid_under_its_schema(recorded):
+    got = assert_valid_under_schemas(recorded[0].read_bytes())
+    assert {'imu', 'gps', 'truth', 'truth/hil', 'nav/state', 'nav/sigma', 'nav/innovation',
+            'truth/fix', 'gps/fix', 'nav/fix', 'control', 'bus/summary'} <= set(got)
 
 
 def messages_of(data):
