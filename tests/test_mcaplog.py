@@ -269,52 +269,36 @@ def test_nan_in_a_nav_state_reads_back_as_nan(tmp_path, recorded):
     assert np.isnan(log.states['lat_rad'][0]) and np.isnan(log.states['sigma_v'][0][1])
     # and the schemas say so: the null fields are valid; Foxglove's LocationFix has numbers
     # only, so no fix for the NaN position and an unknown covariance for the NaN sigma
-    got = assert_valid_under_schemas((tmp_path / 'nan.mcap').read_bytes())
+    got, _ = messages_of((tmp_path / 'nan.mcap').read_bytes())
     fixes = [json.loads(m[3]) for m in got['nav/fix']]
     assert [(f['latitude'], f['position_covariance_type']) for f in fixes] == \
         [(math.degrees(0.5), 0)]
 
 
-def assert_valid_under_schemas(data):
-    """Every schema of the log valid under JSON Schema draft 2020-12, every message valid
-    under its channel's; the messages by topic (messages_of)."""
-    schemas, channels, by_topic = {}, {}, defaultdict(list)
-    for rec in StreamReader(io.BytesIO(data), validate_crcs=True).records:
-        if isinstance(rec, Schema):
-            assert rec.encoding == 'jsonschema'
-            schema = json.loads(rec.data)
-            Draft202012Validator.check_schema(schema)
-            schemas[rec.id] = Draft202012Validator(schema)
-        elif isinstance(rec, Channel):
-            channels[rec.id] = (rec.topic, schemas[rec.schema_id])
-        elif isinstance(rec, Message):
-            topic, validator = channels[rec.channel_id]
-            doc = json.loads(rec.data)
-            errors = [e.message for e in validator.iter_errors(doc)]
-            assert not errors, (topic, errors[:3])
-            by_topic[topic].append((rec.log_time, rec.publish_time, rec.sequence, rec.data))
-    return by_topic
-
-
 def test_every_message_of_a_run_is_valid_under_its_schema(recorded):
-    got = assert_valid_under_schemas(recorded[0].read_bytes())
-    assert {'imu', 'gps', 'truth', 'truth/hil', 'nav/state', 'nav/sigma', 'nav/innovation',
+    got, schemas = messages_of(recorded[0].read_bytes())
+    assert {encoding for _, encoding in schemas.values()} == {'jsonschema'} and {'imu', 'gps', 'truth', 'truth/hil', 'nav/state', 'nav/sigma', 'nav/innovation',
             'truth/fix', 'gps/fix', 'nav/fix', 'control', 'bus/summary'} <= set(got)
 
 
 def messages_of(data):
     """topic -> [(log_time, publish_time, sequence, data)] and topic -> schema (name,
-    encoding) as mcap's StreamReader reads them, CRCs checked."""
+    encoding) as mcap's StreamReader reads them, CRCs checked; and every schema valid under
+    JSON Schema draft 2020-12, every message valid under its channel's."""
     schemas, channels, out = {}, {}, defaultdict(list)
     for rec in StreamReader(io.BytesIO(data), validate_crcs=True).records:
         if isinstance(rec, Schema):
-            schemas[rec.id] = (rec.name, rec.encoding)
+            schema = json.loads(rec.data)
+            Draft202012Validator.check_schema(schema)
+            schemas[rec.id] = (rec.name, rec.encoding), Draft202012Validator(schema)
         elif isinstance(rec, Channel):
-            channels[rec.id] = (rec.topic, schemas[rec.schema_id])
+            channels[rec.id] = (rec.topic, *schemas[rec.schema_id])
         elif isinstance(rec, Message):
-            out[channels[rec.channel_id][0]].append((rec.log_time, rec.publish_time,
-                                                     rec.sequence, rec.data))
-    return out, dict(channels.values())
+            topic, _, validator = channels[rec.channel_id]
+            errors = [e.message for e in validator.iter_errors(json.loads(rec.data))]
+            assert not errors, (topic, errors[:3])
+            out[topic].append((rec.log_time, rec.publish_time, rec.sequence, rec.data))
+    return out, {topic: name for topic, name, _ in channels.values()}
 
 
 def expected_frames_and_fixes(traffic, start):
