@@ -137,8 +137,11 @@ class McapWriter:
         """Straight to the OS, whole (a raw file may take less than it is given)."""
         data = memoryview(b''.join(parts))
         self._offset += len(data)
-        while data:
-            data = data[self._file.write(data):]
+        try:
+            while data:
+                data = data[self._file.write(data):]
+        except OSError as e:        # a full disk, say: which file, for the one reading it
+            raise OSError(e.errno, e.strerror, self.path) from None
 
     def channel(self, topic, schema_name, schema, group=0, message_encoding='json',
                 schema_encoding='jsonschema'):

@@ -2,7 +2,9 @@
 writes its StreamReader (CRCs checked) and its indexed reader read back exactly, every
 index points where it says, and read_messages reads what the library reads, of files cut
 anywhere and of files the library's own Writer made."""
+import errno
 import io
+import os
 import signal
 import struct
 import subprocess
@@ -291,6 +293,20 @@ while True:
         print(n, flush=True)
         time.sleep(0.01)
 '''
+
+
+def test_a_write_that_fails_names_the_file(tmp_path):
+    class FullDisk:
+        def write(self, data):
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+        def close(self):
+            pass
+    w = McapWriter(tmp_path / 'f.mcap', 'test')
+    w._file = FullDisk()
+    # the recorder's last words must say which file could not be written, not only why
+    with pytest.raises(OSError, match=r"No space left on device: '.*f\.mcap'"):
+        w.metadata('m', {'k': 'v'})
 
 
 def test_a_writer_killed_hard_leaves_its_finished_chunks(tmp_path):
