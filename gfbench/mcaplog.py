@@ -6,7 +6,8 @@ Layout (zstd chunks; every message's log and publish time = its sim time, in ns)
           bus, MAVLink decoded into JSON (its fields, named as in the dialect) with a
           jsonschema schema titled mavlink.<MESSAGE>; control documents and acks as JSON
   truth/fix, gps/fix, nav/fix   foxglove.LocationFix, so Foxglove's map shows the three tracks
-  bus/malformed                 every sample skipped as malformed: its key, kind and bytes
+  bus/malformed                 every malformed frame (or stray bytes): its key, kind and
+                                the bus sample it came in (whose intact frames are logged)
   bus/summary                   the recorder's counts at the end (also metadata gfbench.bus)
   metadata gfbench.run          the start document: profile text, seed, grade, filter, versions
 
@@ -67,7 +68,8 @@ ACK_SCHEMA = {
 }
 MALFORMED_SCHEMA = {
     'title': 'gfbench.MalformedSample', 'type': 'object',
-    'description': 'A bus sample skipped as malformed (gfbench.integrity)',
+    'description': 'A malformed frame, or stray bytes, and the bus sample it came in '
+                   '(gfbench.integrity)',
     'properties': {'topic': {'type': 'string'}, 'kind': {'type': 'string'},
                    'detail': {'type': 'string'}, 'size': {'type': 'integer'},
                    'data_base64': {'type': 'string'}},
