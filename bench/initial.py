@@ -12,11 +12,15 @@ from nav.states import AirStart, NavState, initial_covariance
 
 
 def air_start(cfg, array, truth0, lumped_bias0, fix0, rng):
-    """AirStart at truth0's time: position/velocity from the GPS fix, attitude and rate from
-    a transfer alignment (truth + errors at the configured sigmas), biases known to
-    cfg.initial_bias_sigma (truth + error)."""
+    """AirStart at truth0's time, which must be the GPS fix fix0's: position/velocity from
+    the fix, attitude and rate from a transfer alignment (truth + errors at the configured
+    sigmas), biases known to cfg.initial_bias_sigma (truth + error)."""
     if cfg.initial_bias_sigma_mps2 is None:
         raise ValueError("an air start needs the profile's [nav] initial_bias_sigma_ug")
+    if abs(float(fix0['t_s']) - float(truth0['t_s'])) > 1e-9:
+        # P0 states the fix's sigmas: a fix from another time would be off by the flight since
+        raise ValueError(f"an air start at t = {float(truth0['t_s']):.3f} s needs the GPS fix "
+                         f"of that time; the fix given is at t = {float(fix0['t_s']):.3f} s")
     tilt, heading = cfg.air_start_sigma_tilt_rad, cfg.air_start_sigma_heading_rad
     eps = rng.normal(0.0, [tilt, tilt, heading])
     # C_nb_hat = (I - [eps x]) C_nb, re-orthonormalised through the quaternion

@@ -18,15 +18,19 @@ Layout (bundled examples in aircraft/profiles/):
                             altitude_ft), airspeed_kt, throttle, bank_deg, brakes, flaps_deg;
                             see bench.autopilot for what each does on which aircraft.
     [imu]                   half_size_m (0.1), lever_arm_m = [x, y, z] (body axes from the
-                            CG, |each| <= 2 m), grade (ideal | paper | tactical), rate_hz (100)
-    [gps]                   rate_hz (1, dividing the IMU rate), latency_s (0),
-                            outages_s = [[start, end], ...] (none)
+                            CG, |each| <= 2 m), grade (ideal | paper | tactical), rate_hz (100;
+                            a whole number of samples per filter epoch)
+    [gps]                   rate_hz (1; a whole number of filter epochs per fix), latency_s
+                            (0; at most MAX_LATENCY_EPOCHS filter epochs),
+                            outages_s = [[start, end], ...] (none). A ground start needs a
+                            fix at t = 0; an air start begins at its first fix.
     [nav]                   ground start: alignment_s (>= 30, parked all along, no commands
                             before it); air start: initial_bias_sigma_ug (the filter's initial
                             accelerometer bias knowledge, 1 sigma, micro-g); either:
                             lateral_velocity_sigma_mps (the airframe's sideslip, if not the
                             filter default).
 
+The filter epoch (epoch_s) is nav/defaults.toml's, the configuration every run uses.
 Bad input raises ProfileError naming the file, the dotted key and what was expected.
 """
 import math
@@ -37,6 +41,7 @@ from pathlib import Path
 from bench.autopilot import airframe
 from bench.fdm import aircraft_path
 from bench.units import DEG, FT, KT, UG
+from nav.config import DEFAULTS_FILE, load_config
 from nav.sensor_spec import grades
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / 'aircraft' / 'profiles'
@@ -44,6 +49,9 @@ DEFAULT_PROFILE = 'c172x-takeoff-pattern'
 GRADES = tuple(grades())          # the datasheets of nav/grades.toml
 MIN_ALIGNMENT_S = 30.0
 MAX_LEVER_ARM_M = 2.0   # further from the CG is likelier a typo than an installation
+# nav/filter.py applies a late fix at its own time from a history of 64 epochs: the
+# current one and 63 back (tests/test_profile.py runs a fix exactly this late)
+MAX_LATENCY_EPOCHS = 63
 
 # TOML timeline key -> (Command.kind, factor to SI)
 TIMELINE_KEYS = {
@@ -253,7 +261,8 @@ def _parse(path, text, data):
         top.fail('aircraft', f"unknown aircraft {aircraft!r}; expected a model bundled with "
                              "jsbsim (e.g. c172x, c310, f16) or a folder "
                              f"aircraft/{aircraft}/{aircraft}.xml in this project")
-    imu = _imu(top.table('imu', ('half_size_m', 'lever_arm_m', 'grade', 'rate_hz'), {}))
+    epoch_s = load_config().epoch_s
+    imu = _imu(top.table('imu', ('half_size_m', 'lever_arm_m', 'grade', 'rate_hz'), {}), epoch_s)
     sim_rate = top.number('sim_rate_hz', 'a rate in Hz, an integer multiple of imu.rate_hz',
                           200.0, lambda x: x > 0 and _is_multiple(x, imu.rate_hz))
     duration = top.number('duration_s', 'a positive duration in s, a whole number of IMU '
@@ -263,7 +272,8 @@ def _parse(path, text, data):
     nav = _nav(top.table('nav', ('alignment_s', 'initial_bias_sigma_ug',
                                  'lateral_velocity_sigma_mps'), {}),
                initial.on_ground, duration)
-    gps = _gps(top.table('gps', ('rate_hz', 'latency_s', 'outages_s'), {}), imu.rate_hz, duration)
+    gps = _gps(top.table('gps', ('rate_hz', 'latency_s', 'outages_s'), {}), epoch_s, duration,
+               initial.on_ground)
     timeline = _timeline(top, aircraft, initial, nav, duration)
     return Profile(name, description, str(path), text, aircraft, duration, sim_rate, initial,
                    timeline, imu, gps, nav)
@@ -290,7 +300,7 @@ def _initial(t):
     return InitialState(lat * DEG, lon * DEG, alt, on_ground, airspeed * KT, heading * DEG)
 
 
-def _imu(t):
+def _imu(t, epoch_s):
     half_size = t.number('half_size_m', 'a positive cube half-size in m', 0.1, lambda x: x > 0)
     arm = (t.numbers('lever_arm_m', 3, f'a body-axis offset from the CG within '
                      f'+-{MAX_LEVER_ARM_M:g} m', lambda x: abs(x) <= MAX_LEVER_ARM_M)
@@ -299,14 +309,31 @@ def _imu(t):
     if grade not in GRADES:
         t.fail('grade', f"unknown grade {grade!r}; expected one of {', '.join(GRADES)}")
     rate = t.number('rate_hz', 'a positive rate in Hz', 100.0, lambda x: x > 0)
+    if not _is_multiple(epoch_s * rate, 1):
+        t.fail('rate_hz', f"{rate:g} Hz: the filter integrates whole samples per epoch, and "
+                          f"its {epoch_s:g} s epoch (epoch_s in {DEFAULTS_FILE}) is not a whole "
+                          f"number of {1 / rate:g} s intervals; expected a multiple of "
+                          f"{1 / epoch_s:g} Hz")
     return ImuSpec(half_size, arm, grade, rate)
 
 
-def _gps(t, imu_rate, duration):
-    rate = t.number('rate_hz', 'a rate in Hz dividing the IMU rate (epochs on IMU samples)',
-                    1.0, lambda x: 0 < x <= imu_rate and _is_multiple(imu_rate, x))
+def _gps(t, epoch_s, duration, on_ground):
+    # a fix whose interval is whole epochs is on an IMU sample too: the epoch is whole samples
+    rate = t.number('rate_hz', 'a positive rate in Hz', 1.0, lambda x: x > 0)
+    if not _is_multiple(1 / rate, epoch_s):
+        t.fail('rate_hz', f"{rate:g} Hz: the filter takes a fix at the end of an epoch, and "
+                          f"the fix interval {1 / rate:g} s is not a whole number of its "
+                          f"{epoch_s:g} s epochs (epoch_s in {DEFAULTS_FILE}); expected "
+                          f"{1 / epoch_s:g} Hz divided by a whole number (e.g. "
+                          f"{', '.join(f'{1 / (n * epoch_s):g}' for n in (1, 2, 5, 10))} Hz)")
     latency = t.number('latency_s', 'a latency in s, >= 0 and shorter than the flight', 0.0,
                        lambda x: 0 <= x < duration)
+    max_latency = MAX_LATENCY_EPOCHS * epoch_s
+    if latency > max_latency + 1e-9:
+        t.fail('latency_s', f"{latency:g} s: the filter applies a late fix at its own time "
+                            f"only within its last {MAX_LATENCY_EPOCHS} epochs of {epoch_s:g} s "
+                            f"(epoch_s in {DEFAULTS_FILE}); expected a latency in "
+                            f"[0, {max_latency:g}] s")
     raw = t.get('outages_s', [], 'an array of [start, end] pairs in s')
     if not isinstance(raw, list):
         t.fail('outages_s', f"expected an array of [start, end] pairs in s, got {_show(raw)}")
@@ -319,6 +346,12 @@ def _gps(t, imu_rate, duration):
         start = _check(t.path, f'{key}[0]', pair[0], f'a start in [{end_before:g}, '
                        f'{duration:g}) s: inside the flight, after the previous outage',
                        lambda x: end_before <= x < duration)
+        if on_ground and start == 0:
+            # the filter aligns from its first fix, so the alignment would run on into the
+            # timeline, which may move the aircraft from nav.alignment_s on
+            raise ProfileError(f"{t.path}: {key}[0]: an outage from t = 0 leaves the ground "
+                               "start without a fix at t = 0, where its parked alignment "
+                               "(nav.alignment_s) begins; expected a start > 0 s")
         end = _check(t.path, f'{key}[1]', pair[1], f'an end in ({start:g}, {duration:g}] s',
                      lambda x: start < x <= duration)
         outages.append((start, end))

@@ -111,8 +111,8 @@ class SensorStream:
     """The truth and sensor outputs of one (profile, seed), made in pieces of `piece`
     samples as JSBSim flies (iterate: SensorChunks in order). Independent random streams
     per source and every error drawn up front, so the outputs are the same bits whatever
-    the piece size and however they are consumed. `start` (GroundStart or AirStart) is
-    known once the first chunk is out."""
+    the piece size and however they are consumed. `start` (GroundStart or AirStart, at the
+    first GPS fix) is known once the first chunk is out."""
 
     def __init__(self, profile, seed, grade=None, cfg=None, piece=CHUNK_SAMPLES):
         self.profile, self.seed, self.piece = profile, seed, piece
@@ -136,13 +136,16 @@ class SensorStream:
         for truth in truth_chunks(self.profile, self.piece):
             held.append(self._chunk(truth, k0, prev))
             k0, prev = k0 + len(truth), truth[-1]
-            if self.start is None:          # an air start waits for its first fix
-                with_fix = [c for c in held if len(c.gps)]
-                if not with_fix:
+            if self.start is None:
+                # an air start begins at its first fix (later than t = 0 after an outage):
+                # the host hands over the state of that fix's sample
+                first = next((c for c in held if len(c.gps)), None)
+                if first is None:
                     continue
-                self.start = air_start(self.cfg, self.array, held[0].truth[0],
-                                       held[0].lumped_bias[0], with_fix[0].gps[0],
-                                       self.rng_init)
+                fix = first.gps[0]
+                k = int(np.searchsorted(first.truth['t_s'], fix['t_s']))
+                self.start = air_start(self.cfg, self.array, first.truth[k],
+                                       first.lumped_bias[k], fix, self.rng_init)
             yield from held
             held = []
         if held:

@@ -1,11 +1,14 @@
 """Flight profiles: bundled ones load, SI conversion, and every kind of bad input is refused."""
 import math
+import re
 import shutil
 
+import numpy as np
 import pytest
 
-from bench.profile import (DEFAULT_PROFILE, PROFILE_DIR, ProfileError, list_profiles,
-                           load_profile)
+from bench.profile import (DEFAULT_PROFILE, MAX_LATENCY_EPOCHS, PROFILE_DIR, ProfileError,
+                           list_profiles, load_profile)
+from gfbench.pipeline import nav_config, navigate, simulate
 
 # A valid air start; each bad case below edits one thing in it.
 BASE = '''\
@@ -55,6 +58,23 @@ GROUND = BASE.replace('on_ground = false\nairspeed_kt = 100', 'on_ground = true'
 def write(tmp_path, text, name='case'):
     path = tmp_path / f'{name}.toml'
     path.write_text(text.replace('name = "case"', f'name = "{name}"'))
+    return path
+
+
+def bundled_copy(tmp_path, name, old, new, duration_s=None):
+    """Bundled profile `name` written to tmp_path with `old` (which must be in it) replaced by
+    `new`; cut to duration_s if given, the timeline entries after it dropped."""
+    text = (PROFILE_DIR / f'{name}.toml').read_text()
+    assert old in text, (name, old)
+    text = text.replace(old, new, 1)
+    if duration_s is not None:
+        text = re.sub(r'(?m)^duration_s = .*$', f'duration_s = {duration_s}', text, count=1)
+        head, *entries = text.split('[[timeline]]')
+        kept = [e for e in entries
+                if float(re.search(r't_s = ([0-9.]+)', e).group(1)) <= duration_s]
+        text = '[[timeline]]'.join([head, *kept])
+    path = tmp_path / f'{name}.toml'
+    path.write_text(text)
     return path
 
 
@@ -190,3 +210,62 @@ def test_name_must_match_file_name(tmp_path):
 def test_unknown_bundled_name_lists_the_bundled_ones():
     with pytest.raises(ProfileError, match=DEFAULT_PROFILE):
         load_profile('no-such-profile')
+
+
+# Profiles the filter cannot run (each ran into a ValueError or an AlignmentError mid-run,
+# naming no file or key, before the loader knew the filter's 0.1 s epoch): (case, bundled
+# profile, old text, new text, dotted key, what the message must say was expected)
+BAD_FOR_THE_FILTER = [
+    ('gps fixes off the epoch grid', 'f16-bank-reversals', '[gps]\nrate_hz = 10',
+     '[gps]\nrate_hz = 4', 'gps.rate_hz', 'the fix interval 0.25 s'),
+    ('gps faster than the epochs', 'f16-bank-reversals', '[gps]\nrate_hz = 10',
+     '[gps]\nrate_hz = 20', 'gps.rate_hz', 'the fix interval 0.05 s'),
+    ('gps latency beyond the history', 'f16-bank-reversals', '[gps]\nrate_hz = 10',
+     '[gps]\nrate_hz = 10\nlatency_s = 8', 'gps.latency_s', '[0, 6.3] s'),
+    # one 400 Hz sample past the limit: the fix then waits for a 64th epoch
+    ('gps latency a sample too long', 'f16-bank-reversals', '[gps]\nrate_hz = 10',
+     '[gps]\nrate_hz = 10\nlatency_s = 6.3025', 'gps.latency_s', '[0, 6.3] s'),
+    ('imu interval not dividing the epoch', 'c172x-gps-outage-turns', '[imu]\n',
+     '[imu]\nrate_hz = 25\n', 'imu.rate_hz', 'a multiple of 10 Hz'),
+    ('ground start without a fix at t = 0', 'c172x-takeoff-pattern', '[gps]\nrate_hz = 1\n',
+     '[gps]\nrate_hz = 1\noutages_s = [[0.0, 10.0]]\n', 'gps.outages_s[0][0]', 't = 0'),
+]
+
+
+@pytest.mark.parametrize('case, name, old, new, key, expected', BAD_FOR_THE_FILTER,
+                         ids=[b[0] for b in BAD_FOR_THE_FILTER])
+def test_a_profile_the_filter_cannot_run_is_refused_at_load(tmp_path, case, name, old, new,
+                                                           key, expected):
+    path = bundled_copy(tmp_path, name, old, new)
+    with pytest.raises(ProfileError) as e:
+        load_profile(str(path))
+    message = str(e.value)
+    # the file, the key, and what it must be to run
+    assert str(path) in message and f'{key}:' in message and expected in message, message
+    if key != 'gps.outages_s[0][0]':        # the limit comes from the nav configuration
+        assert 'epoch_s in' in message and 'defaults.toml' in message, message
+
+
+@pytest.mark.parametrize('rate_hz, latency_s', [(5, 0), (2, 0), (2.5, 0),
+                                                (10, MAX_LATENCY_EPOCHS * 0.1)])
+def test_gps_rates_and_latencies_the_loader_accepts_run_through_the_filter(tmp_path, rate_hz,
+                                                                         latency_s):
+    # c172x-climb-cruise-descent has no [gps] table (1 Hz): add one, fly 12 s of it
+    path = bundled_copy(tmp_path, 'c172x-climb-cruise-descent', '[nav]',
+                        f'[gps]\nrate_hz = {rate_hz}\nlatency_s = {latency_s}\n\n[nav]',
+                        duration_s=12)
+    profile = load_profile(str(path))
+    assert nav_config(profile).epoch_s == 0.1        # the epoch MAX_LATENCY_EPOCHS counts
+    run = simulate(profile, seed=4)
+    res = navigate(run, nav_config(profile))
+    gps, t0 = run.gps, run.start.state.t_s
+    # every fix available after the start and by the end is applied, each at its own time
+    # (the filter raised ValueError for a fix off its epochs or older than its history)
+    due = gps[(gps['t_avail_s'] > t0 + 1e-9) & (gps['t_avail_s'] <= profile.duration_s + 1e-9)]
+    # the fixes of 12 s but those still in flight at the end: not two empty arrays compared
+    assert len(due) >= (12 - latency_s) * rate_hz
+    assert np.array_equal(res.innovations['t_s'], due['t_s'])
+    assert res.states['t_s'][-1] == pytest.approx(profile.duration_s)
+    if latency_s == 0:
+        # and well: the mean NIS stays under the filter's own divergence rule (3 x 6 dof)
+        assert not res.summary['diverged'] and res.summary['nis_mean'] < 18, res.summary
