@@ -41,7 +41,7 @@ from pathlib import Path
 from bench.autopilot import airframe
 from bench.fdm import aircraft_path
 from bench.units import DEG, FT, KT, UG
-from nav.config import DEFAULTS_FILE, load_config
+from nav.config import DEFAULTS_FILE, HISTORY_EPOCHS, load_config
 from nav.sensor_spec import grades
 
 PROFILE_DIR = Path(__file__).resolve().parent.parent / 'aircraft' / 'profiles'
@@ -49,9 +49,9 @@ DEFAULT_PROFILE = 'c172x-takeoff-pattern'
 GRADES = tuple(grades())          # the datasheets of nav/grades.toml
 MIN_ALIGNMENT_S = 30.0
 MAX_LEVER_ARM_M = 2.0   # further from the CG is likelier a typo than an installation
-# nav/filter.py applies a late fix at its own time from a history of 64 epochs: the
-# current one and 63 back (tests/test_profile.py runs a fix exactly this late)
-MAX_LATENCY_EPOCHS = 63
+# nav.filter applies a late fix at its own time from its history of epochs: the current
+# one and those back (tests/test_profile.py runs a fix exactly this late)
+MAX_LATENCY_EPOCHS = HISTORY_EPOCHS - 1
 
 # TOML timeline key -> (Command.kind, factor to SI)
 TIMELINE_KEYS = {

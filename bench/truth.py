@@ -73,12 +73,40 @@ _SAMPLED = ('position/lat-geod-rad', 'position/long-gc-rad', 'position/geod-alt-
             'velocities/pi-rad_sec', 'velocities/qi-rad_sec', 'velocities/ri-rad_sec',
             'attitude/phi-rad', 'attitude/theta-rad', 'attitude/psi-rad', 'gear/wow',
             'aero/alpha-rad', 'position/h-agl-ft')
-_INTERVAL = ('mean specific force x', 'mean specific force y', 'mean specific force z',
+_INTERVAL = (*(f'sum of specific force {a}' for a in 'xyz'),
              'omega_ib_b increment x', 'omega_ib_b increment y', 'omega_ib_b increment z',
              *(f'sum of omega[j+1] omega[j] {ab} terms' for ab in ('xx', 'yy', 'zz', 'yz', 'zx',
                                                                    'xy')))
 _ROW = _SAMPLED + _INTERVAL
-_OMEGA_IB = slice(9, 12)        # velocities/{p,q,r}i-rad_sec in _SAMPLED
+# Read every JSBSim step, in this order.
+_STEPPED = (*(f'forces/fb{a}-total-lbs' for a in 'xyz'), 'inertia/mass-slugs',
+            *(f'accelerations/{a}idot-rad_sec2' for a in 'pqr'))
+
+
+def _columns(layout, first, last=None):
+    """The column of `first` in layout, or with `last` the slice of first .. last: found by
+    name, so adding a property anywhere moves no group."""
+    i = layout.index(first)
+    return i if last is None else slice(i, layout.index(last) + 1)
+
+
+# a row's columns (_SAMPLED comes first: its columns index a sample's values too)
+_LLA = _columns(_ROW, 'position/lat-geod-rad', 'position/geod-alt-ft')
+_V_NED = _columns(_ROW, 'velocities/v-north-fps', 'velocities/v-down-fps')
+_OMEGA_EB = _columns(_ROW, 'velocities/p-rad_sec', 'velocities/r-rad_sec')
+_OMEGA_IB = _columns(_ROW, 'velocities/pi-rad_sec', 'velocities/ri-rad_sec')
+_EULER = _columns(_ROW, 'attitude/phi-rad', 'attitude/psi-rad')
+_WOW = _columns(_ROW, 'gear/wow')
+_ALPHA = _columns(_ROW, 'aero/alpha-rad')
+_AGL = _columns(_ROW, 'position/h-agl-ft')
+_F_SUM = _columns(_ROW, 'sum of specific force x', 'sum of specific force z')
+_OMEGA_INC = _columns(_ROW, 'omega_ib_b increment x', 'omega_ib_b increment z')
+_OMEGA_PAIRS = _columns(_ROW, 'sum of omega[j+1] omega[j] xx terms',
+                        'sum of omega[j+1] omega[j] xy terms')
+# a step's columns
+_FORCE = _columns(_STEPPED, 'forces/fbx-total-lbs', 'forces/fbz-total-lbs')
+_MASS = _columns(_STEPPED, 'inertia/mass-slugs')
+_OMEGA_DOT = _columns(_STEPPED, 'accelerations/pidot-rad_sec2', 'accelerations/ridot-rad_sec2')
 
 
 class FlightError(RuntimeError):
@@ -150,19 +178,17 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
     """Steps the whole flight; yields (k0, rows) of up to `chunk` samples from sample k0:
     rows (n, len(_ROW)), each sample's _SAMPLED values then its interval's (_INTERVAL).
 
-    Per step only the values are read (a tuple of seven calls, the cheapest Python can do)
-    into a flat buffer of doubles, which numpy then takes as it is (converting lists of
-    lists cost more than the reads); the interval sums are formed per piece in numpy, in
+    Per step only the _STEPPED values are read (a tuple of seven calls, the cheapest Python
+    can do) into a flat buffer of doubles, which numpy then takes as it is (converting lists
+    of lists cost more than the reads); the interval sums are formed per piece in numpy, in
     the same order of operations as a per-step loop would, so the numbers do not depend on
     the piece size."""
     dt = 1.0 / profile.sim_rate_hz
     run, update = fdm.run, pilot.update
-    fx, fy, fz = (reader(fdm, f'forces/fb{a}-total-lbs') for a in 'xyz')
-    mass = reader(fdm, 'inertia/mass-slugs')
-    ax, ay, az = (reader(fdm, f'accelerations/{a}idot-rad_sec2') for a in 'pqr')
+    fx, fy, fz, mass, ax, ay, az = (reader(fdm, name) for name in _STEPPED)
     sampled = [reader(fdm, name) for name in _SAMPLED]
     check = _Checks(profile, start)
-    omega = np.array([reader(fdm, f'velocities/{a}i-rad_sec')() for a in 'pqr'])
+    omega = np.array([read() for read in sampled[_OMEGA_IB]])
     k0 = 0
     while k0 < n_rec:
         n = min(chunk, n_rec - k0)
@@ -176,8 +202,11 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
                     raise FlightError(f"{profile.name}: t = {j * dt:.3f} s: JSBSim stopped")
             add_sample(map(call, sampled))
         s = np.frombuffer(samples).reshape(n, len(_SAMPLED))
-        rows = np.hstack([s, _interval_sums(np.frombuffer(steps).reshape(n, n_sub, 7),
-                                            omega, s[:, _OMEGA_IB], dt)])
+        # NaN until filled: a column nothing fills fails the checks by its name
+        rows = np.full((n, len(_ROW)), np.nan)
+        rows[:, :len(_SAMPLED)] = s
+        rows[:, _F_SUM], rows[:, _OMEGA_INC], rows[:, _OMEGA_PAIRS] = _interval_sums(
+            np.frombuffer(steps).reshape(n, n_sub, len(_STEPPED)), omega, s[:, _OMEGA_IB], dt)
         check(np.arange(k0, k0 + n) / profile.imu.rate_hz, rows)
         omega = s[-1, _OMEGA_IB]
         yield k0, rows
@@ -185,24 +214,24 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
 
 
 def _interval_sums(steps, omega_0, omega_ib, dt):
-    """The _INTERVAL columns of n samples from their steps' (n, n_sub, 7) values
-    (fb x, y, z lbs, mass slugs, {p,q,r}idot): sums of f = F / m, the omega increment and
-    the lever-arm sums of sym(omega[j+1] omega[j]^T). omega starts each interval at JSBSim's
-    own value (omega_0, then omega_ib of the sample before) and advances by exactly
-    dt x omega_dot per step, as JSBSim integrates it (rectangular Euler)."""
-    f = steps[..., :3] / steps[..., 3:4]
+    """The _INTERVAL values of n samples from their steps' (n, n_sub, len(_STEPPED)) values:
+    sums of f = F / m, the omega increment and the lever-arm sums of sym(omega[j+1]
+    omega[j]^T). omega starts each interval at JSBSim's own value (omega_0, then omega_ib of
+    the sample before) and advances by exactly dt x omega_dot per step, as JSBSim integrates
+    it (rectangular Euler)."""
+    f = steps[..., _FORCE] / steps[..., _MASS, None]
     w0 = np.vstack([omega_0, omega_ib[:-1]])
     w = w0
     s_f = np.zeros_like(w0)
     m = np.zeros((len(w0), 6))          # xx, yy, zz, yz, zx, xy
     for j in range(steps.shape[1]):
         s_f = s_f + f[:, j]
-        v = w + dt * steps[:, j, 4:7]
+        v = w + dt * steps[:, j, _OMEGA_DOT]
         (wx, wy, wz), (vx, vy, vz) = w.T, v.T
         m += np.stack([vx * wx, vy * wy, vz * wz, vy * wz + vz * wy, vz * wx + vx * wz,
                        vx * wy + vy * wx], -1)
         w = v
-    return np.hstack([s_f, w - w0, m])
+    return s_f, w - w0, m
 
 
 class _Checks:
@@ -217,8 +246,8 @@ class _Checks:
         self.parked_until = profile.nav.alignment_s or -1.0
 
     def __call__(self, t, rows):
-        wow, alpha, agl_m = rows[:, 15] != 0.0, rows[:, 16], rows[:, 17] * FT
-        speed = np.sqrt((rows[:, 3:6] ** 2).sum(1)) * FT
+        wow, alpha, agl_m = rows[:, _WOW] != 0.0, rows[:, _ALPHA], rows[:, _AGL] * FT
+        speed = np.sqrt((rows[:, _V_NED] ** 2).sum(1)) * FT
         if self.airborne:
             airborne = np.ones(len(t), bool)
         else:
@@ -250,10 +279,10 @@ def _truth(a, profile, n_sub, k0=0, prev=None):
     attitude, lever-arm terms; prev is the record before (None for k0 = 0)."""
     r = np.array(profile.imu.lever_arm_m)
     rate, dt = profile.imu.rate_hz, 1.0 / profile.sim_rate_hz
-    omega_eb, omega_ib = a[:, 6:9], a[:, 9:12]
-    omega_dot = a[:, 21:24] * rate
+    omega_eb, omega_ib = a[:, _OMEGA_EB], a[:, _OMEGA_IB]
+    omega_dot = a[:, _OMEGA_INC] * rate
     # JSBSim's attitude lags the continuous one of its rates by half a step (see above).
-    q_nb = quat_w_nonnegative(quat_mul(quat_from_euler(a[:, 12], a[:, 13], a[:, 14]),
+    q_nb = quat_w_nonnegative(quat_mul(quat_from_euler(*a[:, _EULER].T),
                                        quat_from_rotvec(0.5 * dt * omega_ib)))
     C_nb = mat_from_quat(q_nb)
     # Each step's force re-expressed in the continuous body axes: f - dt (omega + dt/6
@@ -261,27 +290,28 @@ def _truth(a, profile, n_sub, k0=0, prev=None):
     first = omega_ib[:1] - omega_dot[:1] / rate if prev is None else prev['omega_ib_b'][None]
     omega_0 = np.vstack([first, omega_ib[:-1]])
     omega_steps = omega_0 + 0.5 * (n_sub - 1) * dt * omega_dot
-    f_js = a[:, 18:21] * (FT / n_sub)
+    f_js = a[:, _F_SUM] * (FT / n_sub)
     f_cg = f_js - dt * np.cross(omega_steps + dt / 6 * omega_dot, f_js)
     # Mean of omega omega^T with omega linear through each step: sym(omega[j+1] omega[j]^T)
     # + dt^2/3 omega_dot omega_dot^T; omega x (omega x r) = (Q - tr Q) r.
-    s = a[:, 24:30] / n_sub
+    s = a[:, _OMEGA_PAIRS] / n_sub
     Q = np.stack([np.stack([s[:, 0], s[:, 5] / 2, s[:, 4] / 2], -1),
                   np.stack([s[:, 5] / 2, s[:, 1], s[:, 3] / 2], -1),
                   np.stack([s[:, 4] / 2, s[:, 3] / 2, s[:, 2]], -1)], -2)
     Q += dt ** 2 / 3 * np.einsum('ki,kj->kij', omega_dot, omega_dot)
-    lat, lon, h = a[:, 0], a[:, 1], a[:, 2] * FT
+    lat, lon, alt_ft = a[:, _LLA].T
+    h = alt_ft * FT
     if r.any():
         r_e = ecef_from_lla(lat, lon, h) + np.einsum('kij,kj->ki', mat_en(lat, lon), C_nb @ r)
         lat, lon, h = lla_from_ecef(r_e)
     out = np.zeros(len(a), TRUTH_DTYPE)
     out['t_s'] = np.arange(k0, k0 + len(a)) / rate
     out['lat_rad'], out['lon_rad'], out['h_m'] = lat, lon, h
-    out['v_n'] = a[:, 3:6] * FT + np.einsum('kij,kj->ki', C_nb, np.cross(omega_eb, r))
+    out['v_n'] = a[:, _V_NED] * FT + np.einsum('kij,kj->ki', C_nb, np.cross(omega_eb, r))
     out['q_nb'] = q_nb
     out['omega_ib_b'] = omega_ib
     out['omega_dot_ib_b'] = omega_dot
     out['f_b'] = (f_cg + np.cross(omega_dot, r) + Q @ r
                   - np.trace(Q, axis1=1, axis2=2)[:, None] * r)
-    out['on_ground'] = a[:, 15] != 0.0
+    out['on_ground'] = a[:, _WOW] != 0.0
     return out

@@ -8,6 +8,9 @@ from .tomlconfig import ConfigError, REQUIRED, read_toml, take
 
 DEFAULTS_FILE = Path(__file__).with_name("defaults.toml")
 MODES = ("fixed-wing", "paper")
+# epochs of INS history the filter keeps for fixes that arrive late: the current one and
+# HISTORY_EPOCHS - 1 back (so the longest latency it can take, in epochs)
+HISTORY_EPOCHS = 64
 
 
 @dataclass(frozen=True)
@@ -41,6 +44,11 @@ class NavConfig:
     initial_bias_sigma_mps2: float | None = None  # air start: stated bias knowledge
 
     @property
+    def epochs_per_output(self):
+        """Epochs per nav output (a whole number: checked at load)."""
+        return whole_ratio(1 / self.output_rate_hz, self.epoch_s)
+
+    @property
     def initial_bias_sigma(self):
         """1-sigma of the initial bias estimate (m/s^2): air-start knowledge or the datasheet."""
         if self.initial_bias_sigma_mps2 is not None:
@@ -49,39 +57,58 @@ class NavConfig:
         return math.hypot(self.sensor.bias_mps2, self.sensor.scale_factor * G0)
 
 
-_SPEC = {
-    "mode": (str, REQUIRED), "epoch_s": (float, REQUIRED), "output_rate_hz": (float, REQUIRED),
-    "bias_walk_ug_per_rts": (float, REQUIRED),
-    "sigma_velocity_mps": (float, REQUIRED), "sigma_tilt_deg": (float, REQUIRED),
-    "sigma_heading_deg": (float, REQUIRED), "sigma_rate_dps": (float, REQUIRED),
-    "air_start_sigma_tilt_deg": (float, REQUIRED), "air_start_sigma_heading_deg": (float, REQUIRED),
-    "air_start_sigma_rate_dps": (float, REQUIRED),
-    "lateral_velocity_sigma_mps": (float, REQUIRED), "zupt_sigma_mps": (float, REQUIRED),
-    "zero_rate_sigma_dps": (float, REQUIRED), "motion_threshold_mg": (float, REQUIRED),
-    "realign_after_rejections": (int, REQUIRED), "realign_min_speed_mps": (float, REQUIRED),
-    "realign_sigma_tilt_deg": (float, REQUIRED), "realign_sigma_heading_deg": (float, REQUIRED),
-    "realign_sigma_rate_dps": (float, REQUIRED),
-    "gps_gate_probability": (float, REQUIRED), "divergence_window_fixes": (int, REQUIRED),
-    "divergence_nis_factor": (float, REQUIRED), "divergence_rejections": (int, REQUIRED),
+# Every key of the file: its type and the values it may take, (test, what is expected).
+_POSITIVE = (lambda v: math.isfinite(v) and v > 0, "a finite number > 0")
+_COUNT = (lambda v: v >= 1, "an integer >= 1")
+_KEYS = {
+    "mode": (str, (lambda v: v in MODES, f"one of {MODES}")),
+    # at most 1 s: the re-alignment averages the last second's epochs
+    "epoch_s": (float, (lambda v: 0 < v <= 1, "a number of seconds in (0, 1]")),
+    "output_rate_hz": (float, _POSITIVE),
+    # 0 is a model (constant biases); the PSD is its square, so a sign would be lost
+    "bias_walk_ug_per_rts": (float, (lambda v: math.isfinite(v) and v >= 0,
+                                     "a finite number >= 0")),
+    "sigma_velocity_mps": (float, _POSITIVE), "sigma_tilt_deg": (float, _POSITIVE),
+    "sigma_heading_deg": (float, _POSITIVE), "sigma_rate_dps": (float, _POSITIVE),
+    "air_start_sigma_tilt_deg": (float, _POSITIVE),
+    "air_start_sigma_heading_deg": (float, _POSITIVE),
+    "air_start_sigma_rate_dps": (float, _POSITIVE),
+    "lateral_velocity_sigma_mps": (float, _POSITIVE), "zupt_sigma_mps": (float, _POSITIVE),
+    "zero_rate_sigma_dps": (float, _POSITIVE), "motion_threshold_mg": (float, _POSITIVE),
+    "realign_after_rejections": (int, _COUNT),
+    # the re-alignment's heading comes from the GPS velocity: there must be one
+    "realign_min_speed_mps": (float, _POSITIVE),
+    "realign_sigma_tilt_deg": (float, _POSITIVE), "realign_sigma_heading_deg": (float, _POSITIVE),
+    "realign_sigma_rate_dps": (float, _POSITIVE),
+    "gps_gate_probability": (float, (lambda v: 0 < v < 1, "a probability in (0, 1)")),
+    "divergence_window_fixes": (int, _COUNT),
+    # a consistent filter's mean NIS is its dof: a factor <= 1 would flag it as diverged
+    "divergence_nis_factor": (float, (lambda v: math.isfinite(v) and v > 1,
+                                      "a finite number > 1")),
+    "divergence_rejections": (int, _COUNT),
 }
 
 
+def whole_ratio(a, b):
+    """a / b if it is a whole number >= 1 (to round-off), else None."""
+    r = a / b
+    if r < 1 - 1e-9 or abs(r - round(r)) > 1e-6:
+        return None
+    return int(round(r))
+
+
 def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
-    """NavConfig from a TOML file; overrides are NavConfig fields in SI (e.g. mode=...)."""
+    """NavConfig from a TOML file; overrides are NavConfig fields in SI (e.g. mode=...),
+    checked where they come from (a profile's [nav])."""
     where = str(path)
-    t = take(read_toml(path), _SPEC, where)
-    if t["mode"] not in MODES:
-        raise ConfigError(f"{where}: key 'mode' must be one of {MODES}, got {t['mode']!r}")
-    for key in ("epoch_s", "output_rate_hz", "lateral_velocity_sigma_mps", "zupt_sigma_mps",
-                "zero_rate_sigma_dps", "sigma_velocity_mps", "sigma_tilt_deg",
-                "sigma_heading_deg", "sigma_rate_dps", "motion_threshold_mg",
-                "air_start_sigma_tilt_deg", "air_start_sigma_heading_deg", "air_start_sigma_rate_dps",
-                "realign_after_rejections", "realign_sigma_tilt_deg", "realign_sigma_heading_deg",
-                "realign_sigma_rate_dps"):
-        if not t[key] > 0:
-            raise ConfigError(f"{where}: key {key!r} must be > 0, got {t[key]}")
-    if not 0 < t["gps_gate_probability"] < 1:
-        raise ConfigError(f"{where}: key 'gps_gate_probability' must be in (0, 1)")
+    t = take(read_toml(path), {key: (typ, REQUIRED) for key, (typ, _) in _KEYS.items()}, where)
+    for key, (_, (ok, expected)) in _KEYS.items():
+        if not ok(t[key]):
+            raise ConfigError(f"{where}: key {key!r} must be {expected}, got {t[key]!r}")
+    if whole_ratio(1 / t["output_rate_hz"], t["epoch_s"]) is None:
+        raise ConfigError(f"{where}: key 'output_rate_hz' must make the output interval a "
+                          f"whole multiple of epoch_s = {t['epoch_s']:g} s, "
+                          f"got {t['output_rate_hz']:g} Hz")
     d2r = math.pi / 180
     cfg = NavConfig(
         mode=t["mode"], epoch_s=t["epoch_s"], output_rate_hz=t["output_rate_hz"],

@@ -5,6 +5,8 @@ import math
 
 import numpy as np
 
+from .rotation import wrap_angle
+
 A = 6378137.0                   # semi-major axis a (m)
 F_FLAT = 1 / 298.257223563      # flattening f
 E2 = F_FLAT * (2 - F_FLAT)      # first eccentricity squared e^2
@@ -110,9 +112,6 @@ def position_error_ned(lat_hat, lon_hat, h_hat, lat, lon, h):
     R_N = A / np.sqrt(1 - E2 * np.sin(lat) ** 2)
     R_M = R_N * (1 - E2) / (1 - E2 * np.sin(lat) ** 2)
     return np.stack([(np.asarray(lat_hat) - lat) * (R_M + h),
-                     wrap_lon(np.asarray(lon_hat) - lon) * (R_N + h) * np.cos(lat),
+                     wrap_angle(np.asarray(lon_hat) - lon) * (R_N + h) * np.cos(lat),
                      -(np.asarray(h_hat) - h)], -1)
 
-
-def wrap_lon(d):
-    return np.mod(d + np.pi, 2 * np.pi) - np.pi

@@ -14,9 +14,11 @@ import numpy as np
 from numba import njit
 
 from . import earth, kalman, measurements, realign
+from .config import HISTORY_EPOCHS, whole_ratio
 from .errormodel import noise_matrix, noise_psd, system_matrix
 from .mechanisation import HGT, LAT, LON, POS, QUAT, RATE, VEL, Strapdown
 from .rotation import mat_from_euler, quat_from_mat
+from .sensor_spec import G0
 from .states import (DB, DR, DV, DW, EPS, INNOVATION_DTYPE, NavState, initial_covariance,
                      n_states, nav_dtype)
 from .stats import chi2_ppf
@@ -34,18 +36,21 @@ class GfIns:
         self.n = n_states(array.size)
         self.P = np.array(P0, dtype=float)
         self.dt = 1.0 / imu_rate_hz
-        self.block_len = _ratio(cfg.epoch_s, self.dt, "epoch_s", "the IMU interval")
-        self.output_every = _ratio(1.0 / cfg.output_rate_hz, cfg.epoch_s,
-                                   "the output interval", "epoch_s")
+        self.block_len = whole_ratio(cfg.epoch_s, self.dt)
+        if self.block_len is None:
+            raise ValueError(f"nav config epoch_s = {cfg.epoch_s:g} s must be a whole multiple "
+                             f"of the IMU sample interval 1/{imu_rate_hz:g} Hz = {self.dt:g} s")
         # the datasheet density is one-sided; the continuous-time model takes the two-sided PSD
         self.Q = noise_psd(array, cfg.sensor.noise_density ** 2 / 2, cfg.bias_walk_psd)
-        self.gate = chi2_ppf(cfg.gps_gate_probability, 6)
+        self.gate = chi2_ppf(cfg.gps_gate_probability, measurements.GPS_SIZE)
         self.align_until = state0.t_s + cfg.alignment_s if (align and cfg.alignment_s) else None
         self._buf = np.empty((self.block_len, array.size))     # an epoch's samples so far
         self._n_buf = 0
         self._gps = deque()
-        self._history = deque(maxlen=64)      # (t, [lat, lon, h, v_n], corrections so far)
-        self._corrections = np.zeros(6)       # sum of the position/velocity feedbacks
+        # per epoch, for fixes that arrive late: [t, [lat, lon, h, v_n] before the epoch's
+        # feedback, the Phi that propagated the errors into it, its feedback]
+        self._history = deque(maxlen=HISTORY_EPOCHS)
+        self.stale_fixes = 0                  # measured before a re-alignment, come after it
         self._epochs = 0
         self._f_ref = None
         self._recent_nis = deque(maxlen=cfg.divergence_window_fixes)
@@ -62,7 +67,7 @@ class GfIns:
         self._states = np.zeros(1024, nav_dtype(array.size))   # grows by doubling
         self._n_states = 0
         self.innovations = []
-        self._remember()
+        self._remember(None)
         self._output()
 
     # -- inputs ------------------------------------------------------------------------
@@ -114,7 +119,7 @@ class GfIns:
             self.P[self._db_diagonal] += (cfg.sensor.scale_factor * (A_mean - self._A_prev)) ** 2
         self._A_prev = A_mean
         self._epochs += 1
-        self._remember()
+        self._remember(Phi)
         x = np.zeros(self.n)
         while self._gps and self._gps[0]['t_avail_s'] <= ins.t + 1e-9:
             x = self._gps_update(x, self._gps.popleft())
@@ -132,12 +137,18 @@ class GfIns:
         self._feedback(x)
         if not np.isfinite(self.P).all() or not np.isfinite(ins.lat):
             self._diverge("non-finite state or covariance")
-        if self._epochs % self.output_every == 0:
+        if self._epochs % cfg.epochs_per_output == 0:
             self._output()
 
     def _gps_update(self, x, fix):
-        past = self._state_at(fix['t_s'])
+        if fix['t_s'] < self._history[0][0] - 0.5 * self.dt and self.realignments:
+            # its INS state was replaced by the re-alignment: no error to compare it with
+            self.stale_fixes += 1
+            return x
+        past, A, b = self._state_at(fix['t_s'])
         z, H, R = measurements.gps(past, fix, self.n)
+        # a late fix measures the error of its own epoch: e_then = A e_now + b
+        z, H = z - H @ b, H @ A
         nu, S, nis = kalman.innovation(x, self.P, z, H, R)
         accepted = nis <= self.gate
         if accepted:
@@ -159,14 +170,14 @@ class GfIns:
         rec['t_s'], rec['nu'], rec['S'], rec['nis'], rec['accepted'] = fix['t_s'], nu, S, nis, accepted
         self.innovations.append(rec)
         self._recent_nis.append(nis)
-        cfg = self.cfg
+        cfg, dof = self.cfg, measurements.GPS_SIZE
         if self._reject_streak >= cfg.divergence_rejections:
             self._diverge(f"{self._reject_streak} GPS fixes in a row rejected by the gate")
         elif (len(self._recent_nis) == cfg.divergence_window_fixes
-              and np.mean(self._recent_nis) > cfg.divergence_nis_factor * 6):
+              and np.mean(self._recent_nis) > cfg.divergence_nis_factor * dof):
             self._diverge(f"mean NIS {np.mean(self._recent_nis):.1f} over the last "
                           f"{cfg.divergence_window_fixes} fixes exceeds "
-                          f"{cfg.divergence_nis_factor:g} x 6")
+                          f"{cfg.divergence_nis_factor:g} x {dof}")
         return x
 
     def _realign(self, prev, fix):
@@ -180,12 +191,17 @@ class GfIns:
         # needs the rate being re-aligned (< 0.01 m/s^2 at aircraft rates)
         f_b = np.mean(self._recent_A, 0) @ self.array.P_f.T
         C_nb, omega_nb_n = realign.from_gps(f_b, prev, fix)
-        lat, h = float(fix['lat_rad']), float(fix['h_m'])
-        omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, fix['v_n'])
-        dt_fix = ins.t - float(fix['t_s'])          # the fix is this old (latency)
+        lat, lon, h = float(fix['lat_rad']), float(fix['lon_rad']), float(fix['h_m'])
+        v_n = np.array(fix['v_n'], float)
+        omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, v_n)
+        # the fix is dt_fix old (latency): its position carried to now along its velocity,
+        # eq. (5) in geodetic coordinates
+        dt_fix = ins.t - float(fix['t_s'])
+        R_N, R_M = earth.radii(lat)
+        lat_now = lat + v_n[0] * dt_fix / (R_M + h)
+        lon_now = lon + v_n[1] * dt_fix / ((R_N + h) * np.cos(lat))
         bias, bias_P = self._bias_accepted
-        ins.set_state(NavState(ins.t, lat + fix['v_n'][0] * dt_fix / earth.radii(lat)[1], float(fix['lon_rad']),
-                               h - fix['v_n'][2] * dt_fix, np.array(fix['v_n'], float),
+        ins.set_state(NavState(ins.t, lat_now, lon_now, h - v_n[2] * dt_fix, v_n,
                                quat_from_mat(C_nb), C_nb.T @ (omega_in + omega_nb_n), bias))
         self.P = initial_covariance(self.array, [fix['sigma_lat_rad'], fix['sigma_lon_rad'], fix['sigma_h_m']],
                                     fix['sigma_v_mps'], cfg.realign_sigma_tilt_rad,
@@ -195,6 +211,9 @@ class GfIns:
         self._recent_nis.clear()
         self.realignments.append((ins.t, f"{self.cfg.realign_after_rejections} GPS fixes in a row "
                                          "rejected: attitude rebuilt from GPS"))
+        # a new state: the errors of the old one's epochs say nothing of its errors
+        self._history.clear()
+        self._remember(None)
         return np.zeros(self.n)
 
     def _diverge(self, reason):
@@ -202,23 +221,30 @@ class GfIns:
             self.diverged_at = (self.ins.t, reason)
 
     def _state_at(self, t):
-        """INS (lat, lon, h, v_n) at a past epoch, with the feedbacks applied since then,
-        for fixes that arrive with latency."""
-        for t_k, r_v, corr in reversed(self._history):
+        """The INS (lat, lon, h, v_n) at the past epoch t, before its feedback, and (A, b)
+        with e_t = A e_now + b relating its error to the current one. An epoch back,
+        e_(i-1) = xhat_(i-1) + Phi_i^-1 e_i: its feedback added back, its propagation undone
+        (the process noise in between neglected). Taking the fix for the current error
+        instead (A = I) lagged the solution by the latency in a turn: F16, 0.3 s, NIS 290."""
+        A, b = np.eye(self.n), np.zeros(self.n)
+        for k, (t_k, r_v, Phi, xhat) in enumerate(reversed(self._history)):
+            if k:
+                b = b + xhat
             if abs(t_k - t) < 0.5 * self.dt:
-                r_v = r_v - (self._corrections - corr)
-                return r_v[0], r_v[1], r_v[2], r_v[3:]
+                return (r_v[0], r_v[1], r_v[2], r_v[3:]), A, b
+            if Phi is None:         # the start, or a re-alignment: nothing before it
+                break
+            A, b = np.linalg.solve(Phi, A), np.linalg.solve(Phi, b)
         raise ValueError(f"GPS fix at t = {t:.3f} s is not at an epoch of the last "
                          f"{len(self._history)} epochs (latency too large or not on the epoch grid)")
 
-    def _remember(self):
+    def _remember(self, Phi):
         ins = self.ins
-        self._history.append((ins.t, np.concatenate([ins.x[POS], ins.x[VEL]]),
-                              self._corrections.copy()))
+        self._history.append([ins.t, np.concatenate([ins.x[POS], ins.x[VEL]]), Phi, None])
 
     def _feedback(self, x):
         """Closed loop (Fig. 2): remove the estimated errors from the INS; x resets to 0."""
-        self._corrections += np.concatenate([x[DR], x[DV]])
+        self._history[-1][3] = x.copy()
         self.ins.correct(x[DR], x[DV], x[EPS], x[DW], x[DB])
 
     def _check_motion(self, A_mean):
@@ -228,8 +254,8 @@ class GfIns:
         elif np.max(np.abs(f_b - self._f_ref)) > self.cfg.motion_threshold_mps2:
             raise AlignmentError(
                 f"alignment aborted at t = {self.ins.t:.2f} s: the accelerometers show motion "
-                f"(specific force changed by {np.max(np.abs(f_b - self._f_ref)) * 1e3 / 9.80665:.1f} mg, "
-                f"limit {self.cfg.motion_threshold_mps2 * 1e3 / 9.80665:.1f} mg); "
+                f"(specific force changed by {np.max(np.abs(f_b - self._f_ref)) * 1e3 / G0:.1f} mg, "
+                f"limit {self.cfg.motion_threshold_mps2 * 1e3 / G0:.1f} mg); "
                 "the aircraft must stay parked for the declared alignment_s")
 
     # -- outputs -----------------------------------------------------------------------
@@ -245,6 +271,7 @@ class GfIns:
         return {"fixes": len(nis), "rejected": self.rejected,
                 "realignments": len(self.realignments),
                 "realigned_at_s": [t for t, _ in self.realignments],
+                "stale_fixes": self.stale_fixes,
                 "nis_mean": float(nis.mean()) if len(nis) else float("nan"),
                 "diverged": self.diverged_at is not None,
                 "diverged_at_s": self.diverged_at[0] if self.diverged_at else None,
@@ -269,13 +296,6 @@ def _write_state(states, i, t, x, b, P, aligning):
     out['sigma_omega'][:] = sig[DW]
     out['sigma_bias'][:] = sig[DB]
     out['aligning'] = aligning
-
-
-def _ratio(a, b, name_a, name_b):
-    r = a / b
-    if r < 1 - 1e-9 or abs(r - round(r)) > 1e-6:
-        raise ValueError(f"{name_a} ({a:g} s) must be a whole multiple of {name_b} ({b:g} s)")
-    return int(round(r))
 
 
 def ground_start(cfg, array, t0, first_fix, block, heading_rad, imu_rate_hz):

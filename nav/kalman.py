@@ -22,7 +22,7 @@ def discretise(F, G, Q, dt):
     integral  Qd = int_0^dt e^{F s} G Q G^T e^{F^T s} ds:
         Qd = W dt + (F W + W F^T) dt^2/2 + (F^2 W + 2 F W F^T + W F^T^2) dt^3/6,  W = G Q G^T
     With |F dt| ~ 0.3 at the filter's 0.1 s epochs the truncation is < 1e-3 relative;
-    tests compare it with the exact van Loan exponential.
+    tests compare it with van Loan's exact block exponential.
     """
     A = F * dt
     A2 = matmul(A, A)
@@ -36,33 +36,6 @@ def discretise(F, G, Q, dt):
     AS = matmul(A, S)
     Qd = (W + S / 2 + (AS + AS.T) / 6) * dt
     return Phi, Qd
-
-
-def van_loan(F, G, Q, dt):
-    """(Phi, Qd) over dt by van Loan's block exponential (reference for tests and tools)."""
-    n = F.shape[0]
-    M = np.zeros((2 * n, 2 * n))
-    M[:n, :n] = -F
-    M[:n, n:] = G @ Q @ G.T
-    M[n:, n:] = F.T
-    E = expm(M * dt)
-    Phi = E[n:, n:].T
-    return Phi, Phi @ E[:n, n:]
-
-
-def expm(M):
-    """Matrix exponential by scaling and squaring of a Taylor series (to round-off)."""
-    norm = np.abs(M).sum(1).max()
-    k = max(0, int(np.ceil(np.log2(norm / 0.25))) if norm > 0 else 0)
-    X = M / 2**k
-    E = np.eye(len(M))
-    term = np.eye(len(M))
-    for i in range(1, 20):
-        term = term @ X / i
-        E = E + term
-    for _ in range(k):
-        E = E @ E
-    return E
 
 
 @njit(cache=True)

@@ -8,19 +8,23 @@ from numba import njit
 
 from . import earth
 from .states import DR, DV, DW, EPS
-from .rotation import skew
+from .rotation import skew, wrap_angle
+
+# the GPS measurement's rows (eq. (30)): position (lat, lon, h), then NED velocity
+GPS_POS, GPS_VEL = slice(0, 3), slice(3, 6)
+GPS_SIZE = 6
 
 
 def gps(state, fix, n):
-    """eq. (29)-(32): GPS position (lat, lon, h) and NED velocity, 6 rows."""
+    """eq. (29)-(32): GPS position (lat, lon, h) and NED velocity, GPS_SIZE rows."""
     lat, lon, h, v_n = state          # the INS solution at the fix's time of validity
     # eq. (30)
-    z = np.array([lat - fix['lat_rad'], earth.wrap_lon(lon - fix['lon_rad']), h - fix['h_m'],
+    z = np.array([lat - fix['lat_rad'], wrap_angle(lon - fix['lon_rad']), h - fix['h_m'],
                   *(v_n - fix['v_n'])])
     # eq. (31)
-    H = np.zeros((6, n))
-    H[0:3, DR] = np.eye(3)
-    H[3:6, DV] = np.eye(3)
+    H = np.zeros((GPS_SIZE, n))
+    H[GPS_POS, DR] = np.eye(3)
+    H[GPS_VEL, DV] = np.eye(3)
     # eq. (32)
     R = np.diag([fix['sigma_lat_rad'] ** 2, fix['sigma_lon_rad'] ** 2, fix['sigma_h_m'] ** 2,
                  *[fix['sigma_v_mps'] ** 2] * 3])

@@ -33,20 +33,20 @@ POS = slice(0, 3)
 VEL = slice(3, 6)
 QUAT = slice(6, 10)
 RATE = slice(10, 13)
+X_SIZE = RATE.stop          # the rate comes last
 
 
 class Strapdown:
     """Integrates blocks of IMU samples; holds the INS solution and the bias estimates."""
 
     def __init__(self, array, state: NavState):
-        self.array = array
         self._P_f = np.ascontiguousarray(array.P_f)
         self._P_w = np.ascontiguousarray(array.P_w)
         self._K_f = np.ascontiguousarray(array.K_f)
         self._K_w = np.ascontiguousarray(array.K_w)
         # the cube's omega_dot has no centripetal leak; other arrays may
         self._quad_w = bool(np.abs(array.K_w).max() > 1e-12 * np.abs(array.P_w).max())
-        self.x = np.zeros(13)
+        self.x = np.zeros(X_SIZE)
         self.set_state(state)
 
     def set_state(self, s: NavState):
@@ -90,34 +90,14 @@ class Strapdown:
 
 
 @njit(cache=True)
-def _rotvec_quat(tx, ty, tz):
-    """q(theta) = (cos |theta|/2, sin(|theta|/2) theta / |theta|) of a rotation vector."""
-    a2 = tx * tx + ty * ty + tz * tz
-    if a2 < 1e-8:
-        # series to 4th order below 1e-4 rad: truncation < 1e-18
-        s, pw = 0.5 - a2 / 48.0, 1.0 - a2 / 8.0
-    else:
-        ang = math.sqrt(a2)
-        s, pw = math.sin(0.5 * ang) / ang, math.cos(0.5 * ang)
-    return pw, tx * s, ty * s, tz * s
-
-
-@njit(cache=True)
-def _quat_mul(aw, ax, ay, az, bw, bx, by, bz):
-    """Hamilton product a * b of quaternions given by their components."""
-    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)
-
-
-@njit(cache=True)
 def _correct(x, b, dr, dv, eps, domega, db):
     # compiled: it runs every epoch, and on 3-vectors numpy's per-call overhead is its cost
     x[POS] -= dr
     x[VEL] -= dv
     # q_nb <- q(eps) * q_nb, normalised
-    pw, px, py, pz = _rotvec_quat(eps[0], eps[1], eps[2])
+    pw, px, py, pz = jit.quat_from_rotvec_components(eps[0], eps[1], eps[2])
     q = x[QUAT]
-    q[0], q[1], q[2], q[3] = _quat_mul(pw, px, py, pz, q[0], q[1], q[2], q[3])
+    q[0], q[1], q[2], q[3] = jit.quat_mul_components(pw, px, py, pz, q[0], q[1], q[2], q[3])
     q /= math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
     x[RATE] -= domega
     b -= db
@@ -132,10 +112,10 @@ def _mono(wx, wy, wz, K, i):
 
 @njit(cache=True)
 def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
-    lat, lon, h = x[0], x[1], x[2]
-    vn, ve, vd = x[3], x[4], x[5]
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    w0x, w0y, w0z = x[10], x[11], x[12]
+    lat, lon, h = x[POS]
+    vn, ve, vd = x[VEL]
+    qw, qx, qy, qz = x[QUAT]
+    w0x, w0y, w0z = x[RATE]
     m = A.shape[1]
     sfn = sfe = sfd = 0.0
     # gravity to first order in height over the block (a block climbs < 2 m)
@@ -176,6 +156,8 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
         gy = (fy + 0.5 * (tz * fx - tx * fz)) * dt
         gz = (fz + 0.5 * (tx * fy - ty * fx)) * dt
 
+        # radii and rates written out, not jit.radii and earth.omega_*_n: one sin and cos
+        # serve them all, and jit.radii's order of operations rounds differently
         slat, clat = math.sin(lat), math.cos(lat)
         wgt = 1.0 - earth.E2 * slat * slat
         R_N = earth.A / math.sqrt(wgt)                  # eq. (12)
@@ -205,8 +187,8 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
         h = h - 0.5 * (vd + vd1) * dt
         vn, ve, vd = vn1, ve1, vd1
         # eq. (7): q_nb <- q(-omega_in dt) q_nb q(theta)
-        pw, px, py, pz = _rotvec_quat(tx, ty, tz)
-        qw, qx, qy, qz = _quat_mul(qw, qx, qy, qz, pw, px, py, pz)
+        pw, px, py, pz = jit.quat_from_rotvec_components(tx, ty, tz)
+        qw, qx, qy, qz = jit.quat_mul_components(qw, qx, qy, qz, pw, px, py, pz)
         # the n frame turns < 1e-5 rad a step: its quaternion to first order (error < 1e-16)
         qw, qx, qy, qz = (qw + an * qx + ae * qy + ad * qz,
                           qx - an * qw - ae * qz + ad * qy,
@@ -215,9 +197,9 @@ def _integrate(x, b, A, P_f, P_w, K_f, K_w, quad_w, dt):
         nq = 1.0 / math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         qw, qx, qy, qz = qw * nq, qx * nq, qy * nq, qz * nq
         w0x, w0y, w0z = w1x, w1y, w1z
-    x[0], x[1], x[2] = lat, lon, h
-    x[3], x[4], x[5] = vn, ve, vd
-    x[6], x[7], x[8], x[9] = qw, qx, qy, qz
-    x[10], x[11], x[12] = w0x, w0y, w0z
+    x[POS] = lat, lon, h
+    x[VEL] = vn, ve, vd
+    x[QUAT] = qw, qx, qy, qz
+    x[RATE] = w0x, w0y, w0z
     n = A.shape[0]
     return np.array((sfn, sfe, sfd)) / (n * dt)

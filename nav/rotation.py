@@ -11,13 +11,6 @@ def skew(v):
     return np.array(((0.0, -z, y), (z, 0.0, -x), (-y, x, 0.0)))
 
 
-def cross(a, b):
-    """Row-wise cross product of (..., 3) arrays; a few times cheaper than np.cross."""
-    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
-    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    return np.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], -1)
-
-
 def mat_from_quat(q):
     """C_nb from q_nb = (w, x, y, z); works on (4,) or (N, 4) arrays."""
     q = np.asarray(q, dtype=float)
@@ -132,11 +125,15 @@ def rotvec_from_mat(C):
 
 def quat_mul(p, q):
     """Hamilton product p * q of (..., 4) quaternions."""
-    pw, px, py, pz = np.moveaxis(np.asarray(p, dtype=float), -1, 0)
-    qw, qx, qy, qz = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw],
-                    -1)
+    return np.stack(quat_mul_components(*np.moveaxis(np.asarray(p, dtype=float), -1, 0),
+                                        *np.moveaxis(np.asarray(q, dtype=float), -1, 0)), -1)
+
+
+def quat_mul_components(pw, px, py, pz, qw, qx, qy, qz):
+    """p * q of quaternions given by their components (floats or arrays): quat_mul, and
+    nav.jit's compiled copy for the kernels."""
+    return (pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw)
 
 
 def quat_from_rotvec(theta):
@@ -144,15 +141,25 @@ def quat_from_rotvec(theta):
     theta = np.asarray(theta, dtype=float)
     if theta.ndim == 1:
         # one vector: plain floats beat the array form 5x
-        x, y, z = theta.tolist()
-        a = math.sqrt(x * x + y * y + z * z)
-        s = 0.5 - a * a / 48.0 if a < 1e-4 else math.sin(0.5 * a) / a
-        return np.array([math.cos(0.5 * a), x * s, y * s, z * s])
+        return np.array(quat_from_rotvec_components(*theta.tolist()))
+    # quat_from_rotvec_components, elementwise
     a2 = np.sum(theta * theta, -1)
     a = np.sqrt(a2)
     small = a2 < 1e-8
     safe = np.where(small, 1.0, a)
-    # series to 4th order below 1e-4 rad: truncation < 1e-18
     s = np.where(small, 0.5 - a2 / 48.0, np.sin(0.5 * safe) / safe)
     c = np.where(small, 1.0 - a2 / 8.0, np.cos(0.5 * a))
     return np.concatenate([c[..., None], theta * s[..., None]], -1)
+
+
+def quat_from_rotvec_components(x, y, z):
+    """(w, x, y, z) of q(theta) = (cos |theta|/2, sin(|theta|/2) theta / |theta|), theta =
+    (x, y, z) floats: quat_from_rotvec, and nav.jit's compiled copy for the kernels."""
+    a2 = x * x + y * y + z * z
+    if a2 < 1e-8:
+        # series to 4th order below 1e-4 rad: truncation < 1e-18
+        s, w = 0.5 - a2 / 48.0, 1.0 - a2 / 8.0
+    else:
+        a = math.sqrt(a2)
+        s, w = math.sin(0.5 * a) / a, math.cos(0.5 * a)
+    return w, x * s, y * s, z * s

@@ -9,7 +9,7 @@ not change the result.
 import numpy as np
 
 from .accel_array import cube
-from .config import load_config
+from .config import HISTORY_EPOCHS, load_config
 from .earth import gravity_down
 from .filter import GfIns, ground_start
 from .states import INNOVATION_DTYPE, AirStart, NavState, initial_covariance
@@ -20,14 +20,17 @@ class NavRunner:
         self.cfg, self.array, self.imu_rate_hz, self.start = cfg, array, imu_rate_hz, start
         self.filter = None
         self._first_fix = None
-        self._pending = []          # runs of samples held until the filter can start
+        self._held = []             # runs (t_s, A) of samples held until the filter can start
         self._t0 = None
 
     def on_gps(self, fix):
+        # the fix a start is made from initialises the position: using it again (it
+        # arrives after the start when it has latency) would count it twice
+        if isinstance(self.start, AirStart) and fix['t_s'] <= self.start.state.t_s + 1e-9:
+            return
         if self.filter is not None:
             self.filter.add_gps(fix)
         elif self._first_fix is None:
-            # the first fix initialises the position; using it again would count it twice
             self._first_fix = fix
             self._t0 = float(fix['t_s'])
 
@@ -49,22 +52,29 @@ class NavRunner:
             self.filter = GfIns(self.cfg, self.array, self.start.state, self.start.P0,
                                 self.imu_rate_hz, align=False)
             return A[int(np.argmax(later)):]
+        # a ground start begins at its first fix, which arrives its latency later: the
+        # samples from the fix's time on are held until then (a start at the arrival would
+        # put every later time tag off by the latency); what is older than the filter's
+        # history of epochs can precede no fix the filter could take
+        self._held.append((t_s, A))
         if self._first_fix is None:
-            return A[:0]            # nothing to start from yet: the INS is not running
-        # samples up to the first fix are before the INS starts
-        n_block = int(round(self.cfg.epoch_s * self.imu_rate_hz))
-        n_pending = sum(map(len, self._pending))
-        take = np.flatnonzero(t_s > self._t0 + 1e-9)[:n_block - n_pending]
-        self._pending.append(A[take])
-        if n_pending + len(take) < n_block:
+            horizon = t_s[-1] - HISTORY_EPOCHS * self.cfg.epoch_s
+            self._held = [(t, a) for t, a in self._held if t[-1] > horizon]
             return A[:0]
-        block = np.concatenate(self._pending)
-        state, P0 = ground_start(self.cfg, self.array, self._t0, self._first_fix, block,
+        t_s = np.concatenate([t for t, _ in self._held])
+        A = np.concatenate([a for _, a in self._held])
+        later = t_s > self._t0 + 1e-9
+        t_s, A = t_s[later], A[later]
+        n_block = int(round(self.cfg.epoch_s * self.imu_rate_hz))
+        if len(A) < n_block:
+            self._held = [(t_s, A)]
+            return A[:0]
+        self._held = []
+        state, P0 = ground_start(self.cfg, self.array, self._t0, self._first_fix, A[:n_block],
                                  self.start.heading_rad, self.imu_rate_hz)
         self.filter = GfIns(self.cfg, self.array, state, P0, self.imu_rate_hz)
-        self.filter.add_imu(block)
-        self._pending.clear()
-        return A[take[-1] + 1:]
+        self.filter.add_imu(A[:n_block])
+        return A[n_block:]
 
     def results(self):
         """(states, innovations, summary); (None, None, ...) until the filter has started."""

@@ -259,9 +259,11 @@ def test_gps_rates_and_latencies_the_loader_accepts_run_through_the_filter(tmp_p
     run = simulate(profile, seed=4)
     res = navigate(run, nav_config(profile))
     gps, t0 = run.gps, run.start.state.t_s
-    # every fix available after the start and by the end is applied, each at its own time
-    # (the filter raised ValueError for a fix off its epochs or older than its history)
-    due = gps[(gps['t_avail_s'] > t0 + 1e-9) & (gps['t_avail_s'] <= profile.duration_s + 1e-9)]
+    # every fix after the start's own (which the start is made of: applied again when it
+    # arrives late, it would count twice) and available by the end is applied, each at its
+    # own time (the filter raised ValueError for a fix off its epochs or older than its
+    # history)
+    due = gps[(gps['t_s'] > t0 + 1e-9) & (gps['t_avail_s'] <= profile.duration_s + 1e-9)]
     # the fixes of 12 s but those still in flight at the end: not two empty arrays compared
     assert len(due) >= (12 - latency_s) * rate_hz
     assert np.array_equal(res.innovations['t_s'], due['t_s'])

@@ -10,7 +10,7 @@ from bench.profile import DEFAULT_PROFILE, PROFILE_DIR, load_profile
 from bench.fdm import Start
 from bench.truth import _ROW, TRUTH_DTYPE, FlightError, _Checks, bare_flight, fly
 from nav.earth import A, E2, OMEGA_E, ecef_from_lla, gravity_down, mat_en, ned_offset
-from nav.rotation import attitude_error, euler_from_quat, mat_from_quat
+from nav.rotation import attitude_error, euler_from_quat, mat_from_quat, quat_from_rotvec
 
 FAST = (DEFAULT_PROFILE, 'c172x-gps-outage-turns')
 SLOW = tuple(sorted(p.stem for p in PROFILE_DIR.glob('*.toml') if p.stem not in FAST))
@@ -111,13 +111,8 @@ def velocity_residual(profile, truth):
 
 
 def _expm(theta):
-    """exp([theta x]) for (K, 3) rotation vectors (Rodrigues)."""
-    a = np.linalg.norm(theta, axis=1)[:, None, None]
-    K = np.zeros(theta.shape + (3,))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -theta[:, 2], theta[:, 1], -theta[:, 0]
-    K -= K.transpose(0, 2, 1)
-    safe = np.where(a > 0, a, 1.0)
-    return np.eye(3) + np.sin(a) / safe * K + (1 - np.cos(a)) / safe ** 2 * K @ K
+    """exp([theta x]) for (K, 3) rotation vectors."""
+    return mat_from_quat(quat_from_rotvec(theta))
 
 
 def _gravity_n(lat, lon, h):
@@ -165,8 +160,9 @@ def test_rates_integrate_to_the_attitude_from_mid_roll():
     window = truth[k0:k0 + int(60 / T) + 1]
     w, lat, v = window['omega_ib_b'], window['lat_rad'], window['v_n']
     R_N = A / np.sqrt(1 - E2 * np.sin(lat) ** 2)
+    R_M = R_N * (1 - E2) / (1 - E2 * np.sin(lat) ** 2)
     w_in = np.stack([OMEGA_E * np.cos(lat) + v[:, 1] / (R_N + window['h_m']),
-                     -v[:, 0] / (R_N + window['h_m']),
+                     -v[:, 0] / (R_M + window['h_m']),
                      -OMEGA_E * np.sin(lat) - v[:, 1] * np.tan(lat) / (R_N + window['h_m'])], -1)
     # A second-order strapdown: rate linear over each interval (midpoint plus coning term),
     # the NED frame turning at omega_in.
