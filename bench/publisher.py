@@ -25,6 +25,7 @@ from bench.profile import GRADES, load_profile
 from bench.truth import CHUNK_SAMPLES
 from gfbench import control, flow
 from gfbench.bus import declare_publisher
+from gfbench.cliargs import seed_argument
 from gfbench.env import env
 from gfbench.pipeline import SensorStream, gps_before, nav_config
 from gfbench.proc import add_process_arguments, exit_now, run_process, stderr_log, module_main
@@ -205,7 +206,7 @@ def add_arguments(p):
     p.add_argument('profile', nargs='?' if env('PROFILE') else None, default=env('PROFILE'),
                    help='a bundled profile name or a path to a .toml file '
                         '(default $GFBENCH_PROFILE)')
-    p.add_argument('--seed', type=int, required=env('SEED') is None, default=env('SEED'),
+    p.add_argument('--seed', type=seed_argument, required=env('SEED') is None, default=env('SEED'),
                    help='random seed of the sensors (default $GFBENCH_SEED)')
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
     p.add_argument('--filter', choices=MODES, dest='filter_mode', help='filter mode (default: nav '

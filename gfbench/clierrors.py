@@ -31,3 +31,4 @@ def guarded(command, body):
     except INPUT_ERRORS as e:
         print(f"gfbench {command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
+

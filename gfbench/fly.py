@@ -36,6 +36,7 @@ from .bus import (BusConfig, BusError, RunKeys, add_config_argument, check_run_i
                   run_id_argument)
 from .flow import DEFAULT_WINDOW, EXIT_PEER_LOST, Presence, parse_ack
 from .launch import Forker, release, spawn
+from .cliargs import seed_argument
 from .clierrors import guarded
 from .mavdialect import ensure_generated
 from .mcaplog import LogError, log_exists, read_run
@@ -403,7 +404,7 @@ class _Progress:
 def add_arguments(p):
     p.add_argument('profile', nargs='?', default=DEFAULT_PROFILE,
                    help=f'a bundled profile name or a .toml path (default {DEFAULT_PROFILE})')
-    p.add_argument('--seed', type=int, default=1, help='random seed of the sensors (default 1)')
+    p.add_argument('--seed', type=seed_argument, default=1, help='random seed of the sensors (default 1)')
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
     p.add_argument('--filter', choices=MODES, dest='filter_mode',
                    help='filter mode (default: nav/defaults.toml)')

@@ -22,6 +22,7 @@ from nav.config import MODES
 from nav.stats import chi2_ppf
 
 from . import plots
+from .cliargs import seed_argument, workers_argument
 from .clierrors import UsageError, guarded
 from .htmlreport import Report
 from .offline import run_offline
@@ -240,7 +241,7 @@ def add_arguments(p):
     p.add_argument('profile', nargs='?', default=DEFAULT_PROFILE,
                    help='bundled profile name or .toml path (default %(default)s)')
     p.add_argument('--runs', type=int, required=True, metavar='N', help='number of seeds')
-    p.add_argument('--first-seed', type=int, default=1, metavar='S',
+    p.add_argument('--first-seed', type=seed_argument, default=1, metavar='S',
                    help='seeds S .. S+N-1 (default 1)')
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: the profile's)")
     p.add_argument('--filter', choices=MODES, dest='filter_mode',
@@ -249,7 +250,7 @@ def add_arguments(p):
                    help='start of the settled window (default: see gfbench score)')
     p.add_argument('-o', '--out', type=Path, metavar='DIR',
                    help='report folder (default montecarlo-<profile>-<N>)')
-    p.add_argument('--workers', type=int, default=default_workers(), metavar='N',
+    p.add_argument('--workers', type=workers_argument, default=default_workers(), metavar='N',
                    help='parallel processes (default: the usable cores, %(default)s)')
     p.add_argument('--json', action='store_true', help='print the summary as JSON')
 

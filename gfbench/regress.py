@@ -21,6 +21,7 @@ from bench.profile import GRADES, list_profiles, load_profile
 from nav.config import MODES
 
 from . import baseline as baseline_file
+from .cliargs import seed_argument, workers_argument
 from .clierrors import UsageError, guarded
 from .fly import FlyOptions, fly
 from .offline import run_offline
@@ -196,7 +197,7 @@ def junit(cases, settings, path):
 def add_arguments(p):
     p.add_argument('profiles', nargs='*', metavar='PROFILE',
                    help='bundled profile names or .toml paths (default: every bundled profile)')
-    p.add_argument('--seed', type=int, nargs='+', action='extend', metavar='N',
+    p.add_argument('--seed', type=seed_argument, nargs='+', action='extend', metavar='N',
                    help="seeds; --seed 1 2 and --seed 1 --seed 2 alike "
                         f"(default {' '.join(map(str, DEFAULT_SEEDS))})")
     p.add_argument('--grade', choices=GRADES, help="sensor grade (default: each profile's)")
@@ -210,7 +211,7 @@ def add_arguments(p):
                    help="rewrite these runs' entries in the baseline with their new scores")
     p.add_argument('--junit', type=Path, default=Path('regress-junit.xml'), metavar='FILE',
                    help='JUnit XML output (default %(default)s)')
-    p.add_argument('--workers', type=int, default=default_workers(), metavar='N',
+    p.add_argument('--workers', type=workers_argument, default=default_workers(), metavar='N',
                    help='parallel runs (default: the usable cores, %(default)s)')
     p.add_argument('--bus', action='store_true',
                    help='run each through gfbench fly (zenoh, MAVLink, MCAP) instead of offline')
