@@ -141,6 +141,9 @@ def load_profile(name_or_path):
         text = path.read_text(encoding='utf-8')
     except OSError as e:
         raise ProfileError(f"{path}: cannot read the profile: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise ProfileError(f"{path}: not a TOML profile: byte {e.start} is not UTF-8 "
+                           "(TOML files are UTF-8 text)") from None
     return parse_profile(text, path)
 
 

@@ -4,9 +4,9 @@ import signal
 import sys
 import threading
 
-from .bus import DEFAULT_ENDPOINT, add_config_argument, open_session, router_config
+from .bus import BusError, DEFAULT_ENDPOINT, add_config_argument, open_session, router_config
 from .env import env_list
-from .proc import stderr_log, module_main
+from .proc import EXIT_FAILED, stderr_log, module_main
 
 
 def serve(listen, stop, config_file=None):
@@ -28,7 +28,11 @@ def run(args):
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
-    serve(tuple(args.listen or env_list('LISTEN') or (DEFAULT_ENDPOINT,)), stop, args.config)
+    try:
+        serve(tuple(args.listen or env_list('LISTEN') or (DEFAULT_ENDPOINT,)), stop, args.config)
+    except BusError as e:       # an endpoint it cannot listen on, a bad config: say which
+        stderr_log('router')(f"error: {e}")
+        return EXIT_FAILED
     return 0
 
 

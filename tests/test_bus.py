@@ -15,7 +15,9 @@ from gfbench.bus import RunKeys, declare_publisher
 from gfbench.flow import CrowdedRun, PeerLost, announce
 from gfbench.mcaplog import read_run
 from gfbench.navproc import NavNode
+from gfbench.proc import EXIT_FAILED
 from gfbench.recorder import Recorder
+from gfbench.router import main as router_main
 from gfbench.wire import decode
 from test_fly import wait_until
 
@@ -189,3 +191,10 @@ def test_the_bench_ends_a_run_two_navs_joined(router, short_profile, second_join
         for t in tokens:
             t.undeclare()
         sub.undeclare()
+
+
+def test_a_router_that_cannot_listen_says_why_and_exits_1(capsys):
+    # an endpoint zenoh cannot parse was a BusError traceback
+    assert router_main(['--listen', 'garbage']) == EXIT_FAILED
+    err = capsys.readouterr().err
+    assert err.startswith('router: error: cannot join the zenoh bus as a router (garbage')

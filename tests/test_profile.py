@@ -271,3 +271,12 @@ def test_gps_rates_and_latencies_the_loader_accepts_run_through_the_filter(tmp_p
     if latency_s == 0:
         # and well: the mean NIS stays under the filter's own divergence rule (3 x 6 dof)
         assert not res.summary['diverged'] and res.summary['nis_mean'] < 18, res.summary
+
+
+def test_a_file_that_is_not_utf8_text_is_refused_naming_it(tmp_path):
+    # a binary file given for a profile (an .mcap, say) was a UnicodeDecodeError traceback
+    path = tmp_path / 'binary.toml'
+    path.write_bytes(b'name = "x\xff"\n')
+    with pytest.raises(ProfileError, match=r'binary.toml: not a TOML profile: byte 9 is not '
+                                           r'UTF-8'):
+        load_profile(str(path))
