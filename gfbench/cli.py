@@ -16,6 +16,7 @@
 """
 import argparse
 import importlib
+import os
 import sys
 
 
@@ -31,6 +32,8 @@ def _cmd_benchmark(args):
     run_all(args.profile)
     return 0
 
+
+EXIT_SIGPIPE = 141          # what a shell reports for a process a SIGPIPE ended
 
 _PROCESSES = {   # subcommand: (module with add_arguments(parser) and run(args), help)
     'fly': ('gfbench.fly', 'fly a profile: embedded router, nav, recorder and bench; '
@@ -78,6 +81,11 @@ def main(argv=None):
         return args.func(args)
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # the reader of stdout went away (`gfbench profiles | head -1`): nothing is wrong
+        # here; stdout to /dev/null, so flushing it at exit does not fail again
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_SIGPIPE
 
 
 if __name__ == "__main__":

@@ -28,6 +28,8 @@ def guarded(command, body):
     """body()'s exit status, or EXIT_BAD_INPUT after reporting an input error."""
     try:
         return body()
+    except BrokenPipeError:         # an OSError, but of stdout's reader, not of the input
+        raise
     except INPUT_ERRORS as e:
         print(f"gfbench {command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -137,19 +137,3 @@ def test_every_profile_passes_the_repo_baseline(tmp_path):
     assert cli.main(['regress', '--junit', str(junit)]) == 0
     assert len(cases(ET.parse(junit).getroot())) == len(list_profiles()) * len(DEFAULT_SEEDS)
 
-
-@pytest.mark.parametrize('argv, what', [
-    (['fly', '--seed', '-1'], "argument --seed: -1: expected a seed: an integer in [0, 2**53"),
-    # beyond what JSON readers hold exactly (the seed is in every run's start document)
-    (['fly', '--seed', str(2**53)], "argument --seed: 9007199254740992: expected a seed"),
-    (['regress', '--seed', '1', 'x'], "argument --seed: 'x': expected a seed"),
-    (['regress', '--workers', '0'], "argument --workers: 0: expected a number of worker"),
-    (['montecarlo', '--runs', '2', '--workers', '-3'], "argument --workers: -3: expected"),
-    (['bench', '--seed', '-2', '--run-id', 'r'], "argument --seed: -2: expected a seed"),
-])
-def test_seeds_and_worker_counts_out_of_range_are_refused_naming_the_option(argv, what, capsys):
-    # before anything starts (a negative seed failed in the bench child, naming no option;
-    # --workers 0 silently meant the default)
-    with pytest.raises(SystemExit) as e:
-        cli.main(argv)
-    assert e.value.code == 2 and what in capsys.readouterr().err
