@@ -31,6 +31,8 @@ from dataclasses import dataclass
 
 from .proc import EXIT_FAILED
 
+STOP_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+
 GO = b'g'           # what a forked child waits for on its stdin before it runs
 MAX_NICE = 19
 
@@ -94,10 +96,17 @@ class Forker:
         for f in (sys.stdout, sys.stderr):
             if f is not None:       # (None: started with that fd closed)
                 f.flush()           # or the child would write what is buffered here again
-        pid = os.fork()
-        if pid == 0:
-            self._child(module, argv, name, nice, stdin_r, err_w,
-                        [stdin_w, err_r, *self._parent_fds])
+        # held until the child has its own handlers: this process's SIGTERM handler raises
+        # KeyboardInterrupt, which in the child (inside fork's own after-fork hooks) was a
+        # traceback when fly stopped a child it had just forked
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS)
+        try:
+            pid = os.fork()
+            if pid == 0:
+                self._child(module, argv, name, nice, stdin_r, err_w,
+                            [stdin_w, err_r, *self._parent_fds], mask)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         os.close(stdin_r)
         os.close(err_w)
         self._parent_fds += [stdin_w, err_r]
@@ -109,10 +118,15 @@ class Forker:
         gc.unfreeze()
 
     @staticmethod
-    def _child(module, argv, name, nice, stdin_r, err_w, inherited):
+    def _child(module, argv, name, nice, stdin_r, err_w, inherited, mask):
         """The child's side of fork(): never returns."""
         status = EXIT_FAILED
         try:
+            # what `python -m` starts with, not what fly set for itself; then the signals
+            # held over the fork may come
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
             os.setsid()
             if nice:
                 lower_priority(os.getpid(), nice)     # here: its session is new only now
@@ -128,9 +142,6 @@ class Forker:
             sys.stdin = open(0, closefd=False)
             sys.stdout = open(1, 'w', closefd=False)
             sys.stderr = open(2, 'w', buffering=1, closefd=False)
-            # what `python -m` starts with, not what fly set for itself
-            signal.signal(signal.SIGINT, signal.default_int_handler)
-            signal.signal(signal.SIGTERM, signal.SIG_DFL)
             try:
                 with open('/proc/self/comm', 'w') as f:
                     f.write(name[:15])

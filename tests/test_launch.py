@@ -6,6 +6,7 @@ tests/launch_child.py.
 """
 import json
 import os
+import signal
 import subprocess
 import sys
 import textwrap
@@ -135,6 +136,26 @@ def test_a_child_that_raises_or_exits_gives_its_status_and_says_why():
     # SystemExit as the interpreter treats it: a status, or a message on stderr and 1
     assert r['exit'] == [2, '']
     assert r['message'] == [EXIT_FAILED, 'gave up\n']
+
+
+def test_a_child_stopped_as_soon_as_it_is_forked_ends_quietly():
+    # fly's own SIGTERM handler raises KeyboardInterrupt; a child fly stops the moment it
+    # has forked it (a router that would not open) must not run that handler (a traceback
+    # from inside fork's after-fork hooks, 8 times in 10) but end as SIGTERM says
+    r = scenario("""
+        def interrupt(*_):
+            raise KeyboardInterrupt
+        signal.signal(signal.SIGTERM, interrupt)
+        f = Forker()
+        out = []
+        for _ in range(20):
+            c = f.fork('launch_child', ['report', '0'], 'gfb-test-stop')
+            os.kill(c.pid, signal.SIGTERM)
+            out.append([status(c), c.stderr.read().decode()])
+        f.done()
+        print(json.dumps(out))
+    """)
+    assert r == [[-signal.SIGTERM, '']] * 20
 
 
 def test_forking_is_refused_while_the_process_has_threads():
