@@ -121,6 +121,7 @@ def fly(opts: FlyOptions, err=None):
     argvs = {role: _argv(role, profile, opts, keys, endpoints, mcap) for role in ROLES}
     progress = _Progress(err, opts)
     children, router, forker = [], None, None
+    held = {}                           # the interrupt handlers while stopping: fly's own
     try:
         forker = Forker() if Forker.usable() else None
         if forker:
@@ -147,12 +148,18 @@ def fly(opts: FlyOptions, err=None):
             try:
                 failure = watch.supervise(children)
             except KeyboardInterrupt:
+                _hold_interrupts(held)
                 failure = INTERRUPTED
             progress.close()
+    except KeyboardInterrupt:           # while starting up
+        failure = INTERRUPTED
     finally:
+        _hold_interrupts(held)
         _stop(children)
         if router is not None:
             router.close()
+        for sig, handler in held.items():
+            signal.signal(sig, handler)
     pids = {c.role: c.pid for c in children}
     cpu = {c.role: c.cpu_s for c in children if c.cpu_s is not None}
     wall = time.perf_counter() - t0
@@ -342,6 +349,15 @@ def _blame(children):
     if others:
         text += '; then ' + ', '.join(f"{c.role} ({c.why()})" for c in others)
     return text
+
+
+def _hold_interrupts(held):
+    """Ignore SIGINT and SIGTERM while the run is stopped, keeping their handlers in held:
+    a second Ctrl-C cut the stopping short, and fly ended without saying why or where its
+    log is. The stopping is bounded all the same (STOP_GRACE_S, then SIGKILL)."""
+    if not held and threading.current_thread() is threading.main_thread():
+        held.update((sig, signal.signal(sig, signal.SIG_IGN))
+                    for sig in (signal.SIGINT, signal.SIGTERM))
 
 
 def _stop(children):

@@ -340,6 +340,23 @@ def test_a_recorder_ended_mid_run_ends_the_run_and_leaves_a_readable_log(router,
     assert "the recorder was stopped before the run was over" in log.problems
 
 
+def test_ctrl_c_twice_still_says_why_and_where_the_log_is(long_profile, tmp_path):
+    fly = Fly(long_profile, tmp_path / 'i.mcap')
+    wait_until(lambda: any(re.match(r'progress: [1-9]\d%', ln) for ln in fly.lines), 60,
+               'the run did not get going')
+    # an impatient user: the second one came while fly was stopping its children, which it
+    # cut short, and fly exited 130 saying nothing (5 in 5 at gaps of 50 ms or less)
+    fly.popen.send_signal(signal.SIGINT)
+    time.sleep(0.02)
+    fly.popen.send_signal(signal.SIGINT)
+    code, _, stderr = fly.wait(30)
+    assert code == 130 and 'failed: interrupted' in stderr, stderr
+    assert f"partial MCAP kept: {tmp_path / 'i.mcap'}" in stderr
+    wait_until(lambda: all(dead(pid) for pid in fly.pids.values()), 10,
+               f'children still running: {fly.pids}')
+    assert read_run(tmp_path / 'i.mcap').imu_count > 0
+
+
 def test_no_process_outlives_fly(long_profile, tmp_path):
     fly = Fly(long_profile, tmp_path / 'o.mcap')
     wait_until(lambda: any(re.match(r'progress: [2-9]\d%', ln) for ln in fly.lines), 60,
