@@ -284,9 +284,14 @@ class _Child:
             return "is still running"
         if code < 0:
             return f"was killed by {signal.Signals(-code).name}"
+        if code == EXIT_INTERRUPTED:
+            return f"was interrupted (SIGINT; exit status {code})"
         if self._reader is not None:
             self._reader.join(1.0)      # its last words may still be in the pipe
-        last = next((ln for ln in reversed(self.tail) if ln.strip()), None)
+        # its last words: the error it reported (proc.run_process), else its last line
+        lines = [ln for ln in self.tail if ln.strip()]
+        last = next((ln for ln in reversed(lines) if ': error: ' in ln),
+                    lines[-1] if lines else None)
         return f"exited with status {code}" + (f": {last}" if last else "")
 
 

@@ -202,22 +202,26 @@ def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_pa
     assert log.states.tobytes() == offline(short_profile, 1)[1].states.tobytes()
 
 
-def test_killing_the_nav_ends_the_run_naming_it(router, short_profile, tmp_path):
-    run_id = 'kill-nav-test'
+@pytest.mark.parametrize('sig, why', [
+    (signal.SIGKILL, r'was killed by SIGKILL'),
+    # (its exit status 130 came with the nav's last line, the run it had started on)
+    (signal.SIGINT, r'was interrupted \(SIGINT; exit status 130\)')])
+def test_killing_the_nav_ends_the_run_naming_it(router, short_profile, tmp_path, sig, why):
+    run_id = f'kill-nav-test-{sig.name.lower()}'
     with client(router) as session:
         acks, sub = watch_acks(session, run_id, 'nav')
         fly = Fly(short_profile, tmp_path / 'k.mcap', '--connect', router, '--run-id', run_id)
         wait_until(lambda: acks and acks[-1] >= 2000, 60, 'the nav did not get going')
         # in lockstep the consumers yield the CPU to the bench (fly.CONSUMER_NICE)
         nices = {role: nice_of(pid) for role, pid in fly.pids.items()}
-        os.kill(fly.pids['nav'], signal.SIGKILL)
+        os.kill(fly.pids['nav'], sig)
         t_kill = time.monotonic()
         code, _, stderr = fly.wait(30)
         elapsed = time.monotonic() - t_kill
         sub.undeclare()
     # fly notices at once (it polls its children) and stops the others in order
     assert code != 0 and elapsed < 5.0, (code, elapsed)
-    assert re.search(r'nav process \(pid \d+\) was killed by SIGKILL', stderr), stderr
+    assert re.search(r'nav process \(pid \d+\) ' + why, stderr), stderr
     base = os.nice(0)               # fly's, inherited from this process
     slower = min(base + CONSUMER_NICE, 19)
     assert nices == {'nav': slower, 'record': slower, 'bench': base}
