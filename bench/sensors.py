@@ -93,6 +93,15 @@ class ImuModel:
         return A_hat, A
 
 
+    def lumped_bias(self, A, k0=0):
+        """The true lumped bias of eq. (23) of samples k0 .. k0+N-1 whose ideal outputs are
+        A: what the filter's bias states estimate, every error but the white noise (the
+        turn-on bias, the scale-factor error times A, the bias instability)."""
+        e = self.errors
+        b = e.bias + e.scale_factor * A
+        return b if self.walk is None else b + self.walk[k0:k0 + len(A)]
+
+
 def imu_outputs(array, truth, imu_rate_hz, spec, rng):
     """(A_hat (N, m), ImuErrors): eq. (36) applied to the ideal interval averages."""
     model = ImuModel(array, spec, imu_rate_hz, len(truth), rng)

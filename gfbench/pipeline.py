@@ -24,7 +24,7 @@ class SensorRun:
     truth: np.ndarray
     imu: np.ndarray             # (N, m) accelerometer outputs, one row per truth record
     gps: np.ndarray             # GPS_DTYPE fixes
-    lumped_bias: np.ndarray     # (N, m) the true lumped error of eq. (23) minus noise, for scoring
+    lumped_bias: np.ndarray     # (N, m) the true lumped bias of eq. (23) (ImuModel.lumped_bias)
     start: object               # GroundStart or AirStart
     receiver: GpsReceiver = GpsReceiver()
 
@@ -154,9 +154,8 @@ class SensorStream:
 
     def _chunk(self, truth, k0, prev):
         A_hat, A = self.imu_model.outputs(truth, k0, prev)
-        e = self.imu_model.errors
         return SensorChunk(k0, truth, A_hat, self.gps_model.fixes(truth, k0),
-                           e.bias + e.scale_factor * A)
+                           self.imu_model.lumped_bias(A, k0))
 
 
 def simulate(profile, seed, grade=None, cfg=None):

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from bench.profile import DEFAULT_PROFILE, load_profile
-from bench.sensors import GpsReceiver, gauss_markov, gps_fixes, ideal_outputs, imu_outputs
+from bench.sensors import (GpsReceiver, ImuModel, gauss_markov, gps_fixes, ideal_outputs,
+                           imu_outputs)
 from bench.truth import fly_chunks
 from bus_fixtures import short_profile  # noqa: F401
 from gfbench.pipeline import SensorStream, truth_of
@@ -98,6 +99,21 @@ def test_gauss_markov_bias_instability():
     k = int(tau / dt)
     r = np.mean([np.corrcoef(x[:-k, j], x[k:, j])[0, 1] for j in range(4)])
     assert abs(r - np.exp(-1)) < 0.15
+
+
+def test_the_lumped_bias_is_every_error_but_the_white_noise():
+    # tactical: turn-on bias, scale factor and a Gauss-Markov bias instability; the bias
+    # states' truth (scoring, an air start's initial bias) is the outputs less the ideal
+    # ones less the white noise, to rounding (it left out the bias instability, 10 ug)
+    spec = grade("tactical")
+    assert spec.bias_instability_mps2 > 0
+    array, n = cube(0.1), 3000
+    tr = synthetic_truth(n)
+    model = ImuModel(array, spec, RATE, n, np.random.default_rng(13))
+    A_hat, A = model.outputs(tr[1000:], 1000, tr[999])
+    closure = A_hat - A - model.noise[1000:] - model.lumped_bias(A, 1000)
+    assert np.abs(closure).max() < 1e-12 * np.abs(A).max()
+    assert np.abs(model.walk[1000:]).max() > 1e-6          # (there was one to leave out)
 
 
 def test_gps_errors_match_the_receiver(default_truth):
