@@ -59,7 +59,7 @@ def test_two_runs_share_a_router_without_crosstalk(router, short_profile, tmp_pa
         assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
         assert log.messages['streams']['imu'] == {'received': counts['imu'],
                                                   'published': counts['imu'], 'lost': 0,
-                                                  'reordered': 0}
+                                                  'reordered': 0, 'duplicates': 0}
         assert nav_end['bus']['malformed_total'] == 0
 
 

@@ -231,6 +231,10 @@ def test_a_board_in_the_nav_role_round_trips_a_run(router, short_profile, tmp_pa
             starts.put(sample.payload.to_bytes())
     sub = sessions[3].declare_subscriber(keys.control, start_doc)
     board_sock = udp_socket()
+    # the bridge's window (200 samples) is a whole socket buffer of datagrams at the default
+    # 208 kB (~800 B of kernel accounting each); this board thread shares the GIL with the
+    # bench, bridge and recorder, and when starved the kernel dropped a few
+    board_sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
     endpoint = UdpEndpoint(board_sock.getsockname(), ('127.0.0.1', 0))
     board = Board(board_sock, starts)
     board.start()
@@ -285,7 +289,7 @@ def test_a_board_in_the_nav_role_round_trips_a_run(router, short_profile, tmp_pa
     for name in NAV_STREAMS:
         assert log.messages['streams'][name] == {
             'received': board.sent[name], 'published': board.sent[name], 'lost': 0,
-            'reordered': 0}, name
+            'reordered': 0, 'duplicates': 0}, name
     assert not any(b['rejected'].values()) and b['skipped_bytes'] == 0 and b['ignored'] == {}
     assert log.messages['lost'] == 0 and log.messages['malformed'] == 0 and not log.problems
     # acks: what the board's outputs cover, i.e. every sample up to its last output's time
