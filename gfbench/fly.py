@@ -20,6 +20,7 @@ import os
 import secrets
 import signal
 import sys
+import tempfile
 import threading
 import time
 from collections import deque
@@ -182,8 +183,15 @@ def _new_log(out, run_id):
         raise log_exists(path)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
+    except FileExistsError:
+        raise LogError(f"{path}: {path.parent} is a file, not a directory") from None
     except OSError as e:
         raise LogError(f"{path}: cannot make its directory {path.parent}: {e.strerror}") \
+            from None
+    try:        # now, not in the recorder once the run is under way (a nameless file)
+        tempfile.TemporaryFile(dir=path.parent).close()
+    except OSError as e:
+        raise LogError(f"{path}: cannot create a file in {path.parent} ({e.strerror})") \
             from None
     return path
 

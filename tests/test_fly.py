@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -164,12 +165,17 @@ def test_a_flight_that_fails_mid_run_names_the_bench_and_keeps_the_log(tmp_path)
                for d in docs), docs
 
 
-def test_fly_refuses_an_out_file_that_is_there_before_it_starts_anything(tmp_path):
+def test_fly_refuses_an_out_it_would_write_over_or_could_not_create_before_it_starts(tmp_path):
     kept = tmp_path / 'kept.mcap'
     kept.write_bytes(b'a finished run')
     with pytest.raises(LogError, match='kept.mcap: a file is there already'):
         fly(FlyOptions(out=kept))
     assert kept.read_bytes() == b'a finished run'
+    # nor one it could not create: found now, not by the recorder once the run is flying
+    with pytest.raises(LogError, match=r'kept.mcap is a file, not a directory'):
+        fly(FlyOptions(out=kept / 'x.mcap'))
+    with pytest.raises(LogError, match=r'x.mcap: cannot create a file in /proc'):
+        fly(FlyOptions(out=Path('/proc/x.mcap')))
 
 
 def test_garbage_on_the_bus_is_counted_and_skipped(router, short_profile, tmp_path):
