@@ -25,7 +25,7 @@ import orjson
 from bench.profile import parse_profile
 from nav.states import AirStart, GroundStart, NavState
 
-from .wire import GpsContext, MAX_T_S, valid_time
+from .wire import GpsContext, MAX_T_S, valid_json_time
 
 GPS_SIGMAS = ('sigma_lat_rad', 'sigma_lon_rad', 'sigma_h_m', 'sigma_v_mps')
 PACKAGES = ('gfbench', 'jsbsim', 'numpy', 'numba', 'pymavlink', 'eclipse-zenoh', 'mcap',
@@ -84,8 +84,7 @@ def check(doc):
         # (a bool is an int to Python, never one here)
         if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
             raise ControlError(f"{what}: {key} {value!r} is not of the expected type")
-    t_s = doc.get('t_s')
-    if t_s is not None and not (isinstance(t_s, _NUMBER) and valid_time(t_s)):
+    if not valid_json_time(doc.get('t_s')):
         raise ControlError(f"{what}: t_s {doc['t_s']!r}: expected a sim time "
                            f"0 <= t < {MAX_T_S:g} s, or null")
     counts = doc.get('published', {})

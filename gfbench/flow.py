@@ -21,7 +21,7 @@ import time
 import zenoh
 
 from .bus import declare_publisher
-from .wire import MAX_T_S, valid_time
+from .wire import MAX_T_S, valid_json_time
 
 DEFAULT_WINDOW = 2000           # IMU samples: 20 s of flight at 100 Hz
 ACK_EVERY = 250                 # a consumer acks at least this often (samples)
@@ -226,10 +226,8 @@ def parse_ack(payload):
         doc = json.loads(payload)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise ValueError(f"not a JSON ack: {e}") from None
-    t_s = doc.get('t_s') if isinstance(doc, dict) else None
     if not isinstance(doc, dict) or type(doc.get('imu')) is not int \
-            or not isinstance(doc.get('done'), bool) or not (
-                t_s is None or type(t_s) in (int, float) and valid_time(t_s)):
+            or not isinstance(doc.get('done'), bool) or not valid_json_time(doc.get('t_s')):
         raise ValueError("expected a JSON ack {'imu': <int>, 't_s': <sim time, s, "
                          f"0 <= t < {MAX_T_S:g}, or null>, 'done': <bool>}}")
     return doc

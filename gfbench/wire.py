@@ -109,6 +109,12 @@ def valid_time(t_s):
     return (t_s >= 0.0) & (t_s < MAX_T_S)
 
 
+def valid_json_time(value):
+    """Whether a JSON document's t_s is null or a sim time a log can hold (a number, never
+    a bool): control documents and acks alike."""
+    return value is None or (type(value) in (int, float) and bool(valid_time(value)))
+
+
 def times_s(records, c):
     """The sim times (s) of wire records of codec c: their t_s, or the HIL messages'
     time_usec."""

@@ -69,6 +69,7 @@ END = {'type': 'end', 'role': 'bench', 'run_id': 'r1', 't_s': 2.0, 'published': 
     ({**END, 'published': {'imu': True}}, "expected a count >= 0 per stream"),
     ({**END, 't_s': -1.0}, r"t_s -1.0: expected a sim time 0 <= t < 1e\+09 s, or null"),
     ({**END, 't_s': 'soon'}, "t_s 'soon': expected a sim time"),
+    ({**END, 't_s': True}, "t_s True: expected a sim time"),   # as acks refuse it
     ({'type': 'error', 'role': 'nav', 't_s': None}, "error document of 'nav' lacks message"),
     ({'type': 'start', 'role': 'bench'}, 'start document .* lacks run_id, profile_name'),
 ])
