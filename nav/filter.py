@@ -40,6 +40,7 @@ class GfIns:
         if self.block_len is None:
             raise ValueError(f"nav config epoch_s = {cfg.epoch_s:g} s must be a whole multiple "
                              f"of the IMU sample interval 1/{imu_rate_hz:g} Hz = {self.dt:g} s")
+        self.output_every = cfg.epochs_per_output
         # the datasheet density is one-sided; the continuous-time model takes the two-sided PSD
         self.Q = noise_psd(array, cfg.sensor.noise_density ** 2 / 2, cfg.bias_walk_psd)
         self.gate = chi2_ppf(cfg.gps_gate_probability, measurements.GPS_SIZE)
@@ -137,7 +138,7 @@ class GfIns:
         self._feedback(x)
         if not np.isfinite(self.P).all() or not np.isfinite(ins.lat):
             self._diverge("non-finite state or covariance")
-        if self._epochs % cfg.epochs_per_output == 0:
+        if self._epochs % self.output_every == 0:
             self._output()
 
     def _gps_update(self, x, fix):

@@ -73,8 +73,7 @@ class NavRunner:
         state, P0 = ground_start(self.cfg, self.array, self._t0, self._first_fix, A[:n_block],
                                  self.start.heading_rad, self.imu_rate_hz)
         self.filter = GfIns(self.cfg, self.array, state, P0, self.imu_rate_hz)
-        self.filter.add_imu(A[:n_block])
-        return A[n_block:]
+        return A
 
     def results(self):
         """(states, innovations, summary); (None, None, ...) until the filter has started."""
