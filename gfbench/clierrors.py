@@ -33,4 +33,3 @@ def guarded(command, body):
     except INPUT_ERRORS as e:
         print(f"gfbench {command}: error: {e}", file=sys.stderr)
         return EXIT_BAD_INPUT
-

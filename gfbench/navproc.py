@@ -15,8 +15,9 @@ Bus samples are batches of frames (wire); what the nav publishes goes out batche
 way: whatever one incoming batch produced, one bus sample per stream. Malformed frames (and
 GF_IMU frames whose count is not the run's array size) are counted and skipped (integrity);
 IMU samples that arrive after a later one are dropped and counted as reordered (the filter
-integrates in sample order), and so are those that arrive twice (counted as duplicates). The samples of a batch are checked at once and go to the runner
-in runs (each piece that needs the same fixes), not one by one. NavFeed is that logic alone,
+integrates in sample order), and so are those that arrive twice (counted as duplicates).
+The samples of a batch are checked at once and go to the runner in runs (each piece that
+needs the same fixes), not one by one. NavFeed is that logic alone,
 with no bus: tests drive it with payloads in any order.
 """
 from collections import deque
