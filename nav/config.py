@@ -22,9 +22,7 @@ class NavConfig:
     epoch_s: float                      # covariance / pseudo-measurement interval (s)
     output_rate_hz: float
     sensor: SensorSpec                  # the accelerometer datasheet (its grade)
-    bias_walk_psd: float                # (m/s^2)^2 / s
     sigma_velocity_mps: float
-    sigma_tilt_rad: float
     sigma_heading_rad: float
     sigma_rate_radps: float
     air_start_sigma_tilt_rad: float
@@ -32,14 +30,16 @@ class NavConfig:
     air_start_sigma_rate_radps: float
     lateral_velocity_sigma_mps: float
     lateral_velocity_correlation_s: float
+    linear_range_rad: float             # the attitude sigma the linear error model holds to
     zupt_sigma_mps: float
     zero_rate_sigma_radps: float
     motion_threshold_mps2: float
     realign_after_rejections: int
     realign_min_speed_mps: float
-    realign_sigma_tilt_rad: float
     realign_sigma_heading_rad: float
     realign_sigma_rate_radps: float
+    max_track_angle_rad: float          # body x axis to velocity over ground, airborne
+    realign_specific_force_tolerance_mps2: float
     gps_gate_probability: float
     divergence_window_fixes: int
     divergence_nis_factor: float
@@ -78,22 +78,24 @@ _KEYS = {
     # at most 1 s: the re-alignment averages the last second's epochs
     "epoch_s": (float, "a number of seconds in (0, 1]", lambda v: 0 < v <= 1),
     "output_rate_hz": (float, *_POSITIVE),
-    # 0 is a model (constant biases); the PSD is its square, so a sign would be lost
-    "bias_walk_ug_per_rts": (float, "a finite number >= 0", lambda v: v >= 0),
-    "sigma_velocity_mps": (float, *_POSITIVE), "sigma_tilt_deg": (float, *_POSITIVE),
+    "sigma_velocity_mps": (float, *_POSITIVE),
     "sigma_heading_deg": (float, *_POSITIVE), "sigma_rate_dps": (float, *_POSITIVE),
     "air_start_sigma_tilt_deg": (float, *_POSITIVE),
     "air_start_sigma_heading_deg": (float, *_POSITIVE),
     "air_start_sigma_rate_dps": (float, *_POSITIVE),
     "lateral_velocity_sigma_mps": (float, *_POSITIVE),
-    "lateral_velocity_correlation_s": (float, *_POSITIVE), "zupt_sigma_mps": (float, *_POSITIVE),
+    "lateral_velocity_correlation_s": (float, *_POSITIVE),
+    "linear_range_deg": (float, "an angle in (0, 90] deg", lambda v: 0 < v <= 90),
+    "zupt_sigma_mps": (float, *_POSITIVE),
     "zero_rate_sigma_dps": (float, *_POSITIVE), "motion_threshold_mg": (float, *_POSITIVE),
     "realign_after_rejections": (int, *_COUNT),
     # the re-alignment's heading comes from the GPS velocity: there must be one
     "realign_min_speed_mps": (float, *_POSITIVE),
-    "realign_sigma_tilt_deg": (float, *_POSITIVE),
     "realign_sigma_heading_deg": (float, *_POSITIVE),
     "realign_sigma_rate_dps": (float, *_POSITIVE),
+    # beyond 90 deg a reversed heading would pass
+    "max_track_angle_deg": (float, "an angle in (0, 90) deg", lambda v: 0 < v < 90),
+    "realign_specific_force_tolerance_mps2": (float, *_POSITIVE),
     "gps_gate_probability": (float, "a probability in (0, 1)", lambda v: 0 < v < 1),
     "divergence_window_fixes": (int, *_COUNT),
     # a consistent filter's mean NIS is its dof: a factor <= 1 would flag it as diverged
@@ -126,21 +128,22 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
     cfg = NavConfig(
         mode=t["mode"], epoch_s=t["epoch_s"], output_rate_hz=t["output_rate_hz"],
         sensor=grade(grade_name),
-        bias_walk_psd=(t["bias_walk_ug_per_rts"] * 1e-6 * G0) ** 2,
-        sigma_velocity_mps=t["sigma_velocity_mps"], sigma_tilt_rad=t["sigma_tilt_deg"] * d2r,
+        sigma_velocity_mps=t["sigma_velocity_mps"],
         sigma_heading_rad=t["sigma_heading_deg"] * d2r, sigma_rate_radps=t["sigma_rate_dps"] * d2r,
         air_start_sigma_tilt_rad=t["air_start_sigma_tilt_deg"] * d2r,
         air_start_sigma_heading_rad=t["air_start_sigma_heading_deg"] * d2r,
         air_start_sigma_rate_radps=t["air_start_sigma_rate_dps"] * d2r,
         lateral_velocity_sigma_mps=t["lateral_velocity_sigma_mps"],
         lateral_velocity_correlation_s=t["lateral_velocity_correlation_s"],
+        linear_range_rad=t["linear_range_deg"] * d2r,
         zupt_sigma_mps=t["zupt_sigma_mps"], zero_rate_sigma_radps=t["zero_rate_sigma_dps"] * d2r,
         motion_threshold_mps2=t["motion_threshold_mg"] * 1e-3 * G0,
         realign_after_rejections=t["realign_after_rejections"],
         realign_min_speed_mps=t["realign_min_speed_mps"],
-        realign_sigma_tilt_rad=t["realign_sigma_tilt_deg"] * d2r,
         realign_sigma_heading_rad=t["realign_sigma_heading_deg"] * d2r,
         realign_sigma_rate_radps=t["realign_sigma_rate_dps"] * d2r,
+        max_track_angle_rad=t["max_track_angle_deg"] * d2r,
+        realign_specific_force_tolerance_mps2=t["realign_specific_force_tolerance_mps2"],
         gps_gate_probability=t["gps_gate_probability"],
         divergence_window_fixes=t["divergence_window_fixes"],
         divergence_nis_factor=t["divergence_nis_factor"],

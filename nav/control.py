@@ -2,11 +2,15 @@
 
 Policy only, no estimation: nav.filter's engine asks these and does the algebra, for
 either INS (the IMU and the INS model are passed in: `imu.specific_force`, `model.n`,
-`model.rate_measurement`, `model.lateral_velocity_sigma_mps`).
+`model.rate_measurement`).
   EpochBlocks          cuts the IMU sample runs into epochs (cfg.epoch_s of samples each);
   Alignment            the parked alignment phase of a ground start and its motion check;
-  pseudo_measurements  the (z, H, R) due at an epoch's end: zero velocity and zero rate
-                       while aligning, body-lateral velocity in fixed-wing mode, none else;
+  parked_measurements  the (z, H, R) due at an epoch's end while aligning: zero velocity
+                       and zero rate;
+  LateralAiding        fixed-wing mode's body-lateral velocity: its second-order terms, and
+                       the rule refusing it beyond the attitude's linear range;
+  AttitudeCheck        at each fix, whether the attitude is lost (beyond the linear range,
+                       off the ground track, the lateral aiding gated out);
   GpsControl           the GPS fixes in arrival order, which are due at an epoch, which are
                        stale, the chi^2 gate and reject streaks, the re-alignment trigger,
                        and the record of every gated fix (INNOVATION_DTYPE);
@@ -16,11 +20,14 @@ from collections import deque
 
 import numpy as np
 
-from . import measurements
+from . import measurements, realign
 from .config import whole_ratio
 from .sensor_spec import G0
-from .states import INNOVATION_DTYPE
+from .states import DV, EPS, INNOVATION_DTYPE
 from .stats import chi2_ppf
+
+VE = slice(DV.start, EPS.stop)      # the velocity and attitude errors, adjacent
+LOOP_AVERAGING = 4 / 3 * 2 ** 0.5   # 8 z / (1 + 4 z^2) at z = 1 / sqrt 2 (LateralAiding)
 
 
 class AlignmentError(RuntimeError):
@@ -86,18 +93,124 @@ class Alignment:
                 "the aircraft must stay parked for the declared alignment_s")
 
 
-def pseudo_measurements(model, aligning, ins, C_nb):
-    """The pseudo-measurements due at the end of an epoch, (z, H, R) each: parked while
-    aligning, no sideslip in fixed-wing mode. From the INS ins and C_nb, the attitude the
-    epoch was propagated with (a re-alignment by one of its fixes does not change it)."""
-    cfg, n = model.cfg, model.n
-    if aligning:
-        omega, H_omega, sigma = model.rate_measurement(ins)
-        return [measurements.zero_velocity(ins.v_n, cfg.zupt_sigma_mps, n),
-                measurements.zero_rate(omega, H_omega, C_nb, ins.lat, sigma)]
-    if cfg.mode == "fixed-wing":
-        return [measurements.lateral_velocity(ins.v_n, C_nb, model.lateral_velocity_sigma_mps, n)]
-    return []
+def parked_measurements(model, n, ins, C_nb):
+    """The pseudo-measurements of an epoch's end while aligning, (z, H, R) each for n error
+    states: zero velocity and zero rate (w.r.t. the Earth). From the INS ins and C_nb, the
+    attitude the epoch was propagated with."""
+    omega, H_omega, sigma = model.rate_measurement(ins)
+    return [measurements.zero_velocity(ins.v_n, model.cfg.zupt_sigma_mps, n),
+            measurements.zero_rate(omega, H_omega, C_nb, ins.lat, sigma, n)]
+
+
+class LateralAiding:
+    """Fixed-wing mode's body-lateral velocity ~ 0, and the rule for when it cannot be
+    trusted (nav/defaults.toml, linear_range_deg).
+
+    The sideslip is no white noise: a first-order Gauss-Markov error (lateral_velocity_sigma
+    _mps, _correlation_s), sampled every epoch. What matters is its mean over the time the
+    filter averages the aiding over: a heading the aiding holds against a rate random walk
+    is, in steady state, a second-order loop of natural frequency w_n = sigma_rate /
+    sigma_heading and damping 1 / sqrt(2), whose noise bandwidth w_n (1 + 4 z^2) / (8 z)
+    makes its averaging time T = 1.89 sigma_heading / sigma_rate (from P: the GF-INS ~2 s,
+    the gyro INS minutes). R is the white variance carrying that mean's information
+    (gm_white_sigma). Its model is linear in the velocity and attitude errors, so
+      - its second-order part is taken about its mean, its variance added to R
+        (de-weighted: counted when that variance exceeds the sideslip's own);
+      - it is refused (counted) while the attitude's 1-sigma, the root of the trace of its
+        covariance, is beyond the linear range, or when its innovation fails the chi^2
+        gate of gps_gate_probability (1 dof)."""
+
+    def __init__(self, cfg, rate_states):
+        self.cfg, self.rate_states = cfg, rate_states
+        self.linear_range = cfg.linear_range_rad
+        self.gate_nis = chi2_ppf(cfg.gps_gate_probability, 1)
+        self.used = self.deweighted = self.refused = 0
+        self.gated_since_fix = None           # all epochs since the last fix gated out?
+
+    def measurement(self, v_n, C_nb, P, n):
+        """(z, H, R) of the aiding at the INS's v_n and C_nb for the covariance P (n error
+        states), or None when refused."""
+        cfg = self.cfg
+        if np.sqrt(np.trace(P[EPS, EPS])) > self.linear_range:
+            self.refused += 1
+            return None
+        rate_var = np.mean(np.diag(P)[self.rate_states])
+        T = LOOP_AVERAGING * np.sqrt(P[EPS, EPS][2, 2] / rate_var) if rate_var > 0 else np.inf
+        sigma = gm_white_sigma(cfg.lateral_velocity_sigma_mps,
+                               cfg.lateral_velocity_correlation_s, cfg.epoch_s, T)
+        z, H, R = measurements.lateral_velocity(v_n, C_nb, sigma, n)
+        mean, var = measurements.lateral_velocity_second_order(v_n, C_nb, P[VE, VE])
+        if var > sigma ** 2:
+            self.deweighted += 1
+        return z - mean, H, R + var
+
+    def gate(self, nis):
+        """Whether the innovation (its NIS) is taken; counts the refusal if not."""
+        taken = nis <= self.gate_nis
+        self.gated_since_fix = (self.gated_since_fix is not False) and not taken
+        if taken:
+            self.used += 1
+        else:
+            self.refused += 1
+        return taken
+
+    def gated_out(self):
+        """Whether the gate refused the aiding at every epoch since the last fix (a body
+        lateral velocity far beyond the sideslip's: the heading is wrong); starts over."""
+        out, self.gated_since_fix = bool(self.gated_since_fix), None
+        return out
+
+
+def gm_white_sigma(sigma, tau, dt, T):
+    """The sigma of white samples every dt that carry the information a first-order
+    Gauss-Markov error (sigma, correlation time tau) sampled every dt gives over a time T:
+    the variance of its mean over T is 2 sigma^2 (tau / T) (1 - (tau / T)(1 - e^(-T/tau))),
+    that of T / dt white samples sigma_w^2 dt / T. T >> tau: sigma sqrt(2 tau / dt); T = dt
+    (<< tau): sigma, one sample's worth."""
+    T = max(T, dt)
+    if not np.isfinite(T):
+        return sigma * np.sqrt(2 * tau / dt)
+    r = tau / T
+    return sigma * np.sqrt(2 * r * (1 - r * (1 - np.exp(-1 / r))) * T / dt)
+
+
+class AttitudeCheck:
+    """Whether the attitude is lost, checked at every GPS fix (a reason, or None): its own
+    1-sigma beyond the linear range (nav/defaults.toml, linear_range_deg); or, for
+    realign_after_rejections fixes in a row at speed, the body x axis further than
+    max_track_angle_deg off the fix's velocity over ground (an airborne fixed wing flies
+    forward: a reversed heading has it at ~180 deg, whatever the NIS says), or the
+    lateral-velocity aiding refused by its gate at every epoch between fixes (a body
+    lateral velocity no sideslip explains)."""
+
+    def __init__(self, cfg, lateral):
+        self.cfg, self.lateral = cfg, lateral
+        self._off_streak = 0
+        self.beyond_linear_range = False      # at the last fix checked
+
+    def lost(self, C_nb, P, fix):
+        cfg = self.cfg
+        gated_out = self.lateral is not None and self.lateral.gated_out()
+        sigma = np.sqrt(np.trace(P[EPS, EPS]))
+        self.beyond_linear_range = sigma > cfg.linear_range_rad
+        if self.beyond_linear_range:
+            self._off_streak = 0
+            return (f"attitude 1-sigma {np.degrees(sigma):.0f} deg beyond the linear range "
+                    f"{np.degrees(cfg.linear_range_rad):g} deg")
+        v_n = np.asarray(fix['v_n'], float)
+        angle = realign.track_angle(C_nb, v_n)
+        off = [f"body x axis {np.degrees(angle):.0f} deg off the ground track"
+               if angle > cfg.max_track_angle_rad else None,
+               "lateral-velocity aiding gated out" if gated_out else None]
+        why = next((w for w in off if w), None)
+        if why is None or np.hypot(*v_n[:2]) < cfg.realign_min_speed_mps:
+            self._off_streak = 0
+            return None
+        self._off_streak += 1
+        if self._off_streak < cfg.realign_after_rejections:
+            return None
+        self._off_streak = 0
+        return f"{cfg.realign_after_rejections} GPS fixes in a row with the {why}"
 
 
 class GpsControl:
@@ -112,6 +225,9 @@ class GpsControl:
         self.rejected = 0
         self.stale_fixes = 0                  # measured before a re-alignment, come after it
         self.realignments = []                # (t, reason) of each re-alignment from GPS
+        self.realign_refusals = []            # (t, why) of each one refused by its check
+        self._realign_reason = None
+        self._lost_fix = False                # the last gated fix found the attitude lost
         self.innovations = []                 # INNOVATION_DTYPE records, one per gated fix
 
     def add(self, fix):
@@ -128,39 +244,59 @@ class GpsControl:
                 continue
             yield fix
 
-    def gate(self, fix, nis):
+    def gate(self, fix, nis, attitude_lost=None, beyond_linear_range=False):
         """(accepted, prev): whether the chi^2 gate takes the fix with this NIS, and the
-        previous fix when the filter is to re-align from the two (else None)."""
+        previous fix when the filter is to re-align from the two (else None): after
+        realign_after_rejections rejections in a row, or at once when attitude_lost says
+        why the attitude is lost (AttitudeCheck); a fix taken for a re-alignment is not
+        fused, nor one that finds the attitude beyond the linear range (its update would
+        be the linear model's far outside its range; paper mode fuses it, as the paper's
+        filter does). Re-aligning needs a pair of fixes <= 1.5 s apart at speed."""
         cfg = self.cfg
-        accepted = nis <= self.gate_nis
+        prev, self._prev_fix = self._prev_fix, fix
+        refused = beyond_linear_range and cfg.mode != "paper"
+        accepted = nis <= self.gate_nis and not refused
+        if not accepted:
+            self._reject_streak += 1
+            attitude_lost = attitude_lost or (
+                f"{self._reject_streak} GPS fixes in a row rejected"
+                if self._reject_streak >= cfg.realign_after_rejections else None)
+        # the paper's filter has no re-alignment: `paper` mode shows what it does alone
+        if (cfg.mode != "paper" and attitude_lost is not None
+                and prev is not None and fix['t_s'] - prev['t_s'] <= 1.5
+                and np.hypot(*fix['v_n'][:2]) >= cfg.realign_min_speed_mps):
+            self._realign_reason = attitude_lost
+            accepted = False
+        else:
+            prev = None
+        self._lost_fix = refused or prev is not None
         if accepted:
             self._reject_streak = 0
         else:
             self.rejected += 1
-            self._reject_streak += 1
-        prev, self._prev_fix = self._prev_fix, fix
-        # the paper's filter has no re-alignment: `paper` mode shows what it does alone
-        if (cfg.mode != "paper" and not accepted
-                and self._reject_streak >= cfg.realign_after_rejections
-                and prev is not None and fix['t_s'] - prev['t_s'] <= 1.5
-                and np.hypot(*fix['v_n'][:2]) >= cfg.realign_min_speed_mps):
-            return accepted, prev
-        return accepted, None
+        return accepted, prev
 
     def realigned(self, t):
         """The filter re-aligned at t: the rejections and NIS so far were the old state's."""
         self._reject_streak = 0
         self.health.restart()
-        self.realignments.append((t, (f"{self.cfg.realign_after_rejections} GPS fixes in a row "
-                                      "rejected: attitude rebuilt from GPS")))
+        self.realignments.append((t, f"{self._realign_reason}: attitude rebuilt from GPS"))
+
+    def realign_refused(self, t, why):
+        """A re-alignment at t was refused: its result failed nav.realign.check (why)."""
+        self.realign_refusals.append((t, why))
 
     def record(self, t, fix, nu, S, nis, accepted):
-        """Log a gated fix (nu, S, nis of its innovation) and apply the divergence rule at t."""
+        """Log the fix just gated (nu, S, nis of its innovation) and apply the divergence
+        rule at t, unless the gate refused it for a lost attitude (beyond the linear range,
+        or taken for a re-alignment): its NIS is the loss, which the re-alignment reports,
+        not an inconsistency."""
         rec = np.zeros((), INNOVATION_DTYPE)
         rec['t_s'], rec['nu'], rec['S'] = fix['t_s'], nu, S
         rec['nis'], rec['accepted'] = nis, accepted
         self.innovations.append(rec)
-        self.health.after_fix(t, nis, self._reject_streak)
+        if not self._lost_fix:
+            self.health.after_fix(t, nis, self._reject_streak)
 
 
 class Health:

@@ -19,7 +19,7 @@ from numba import njit
 from . import earth, jit
 from .gyro_imu import ACCEL, GYRO, SIZE
 from .jit import matmul
-from .states import DB, DB_ROW, DBA, DBG, DR, DV, DW, EPS, GYRO_INS_STATES
+from .states import DB, DB_ROW, DBA, DBG, DR, DV, DW, EPS, GYRO_INS_STATES, NAV
 
 
 @njit(cache=True)
@@ -101,6 +101,27 @@ def navigation_blocks(F, lat, h, v_n, f_n):
     F[EPS, DR] = dwie_dr + dwen_dr
     F[EPS, DV] = dwen_dv
     F[EPS, EPS] = -jit.skew((w_ie[0] + w_en[0], w_en[1], w_ie[2] + w_en[2]))
+
+
+def attitude_rectification(P, F, f_n):
+    """The second-order mean of the true specific force in n about the INS's, given the
+    errors x ~ N(0, P) (m/s^2): the Gaussian second-order filter's mean term, which the
+    linear filter's propagation leaves out. P and F are a model's error state's, the
+    navigation error first, its sensor errors after. About the estimate the truth is
+    C_nb = exp([eps x]) C_nb_hat and f_b = f_b_hat - df_b, so with w = C_nb_hat df_b the
+    sensors' specific-force error in n (w = F[DV, sensors] x)
+        f_n = f_n_hat + eps x f_n_hat - w + [eps x]^2 f_n_hat / 2 - eps x w + ...
+    and [eps x]^2 = eps eps^T - |eps|^2 I: its mean beyond the INS's is
+    (P_eps - tr(P_eps) I) f_n / 2 - E[eps x w]. Level, the first term is
+    g (sigma_N^2 + sigma_E^2) / 2 downwards: the true vertical of a tilt uncertain by sigma
+    leans off the INS's, and its specific force has less of -g along the INS's vertical.
+    At the GF-INS's ~1.5 deg of tilt sigma that is 0.7 mg, and without it the vertical
+    velocity, sigma ~0.02 m/s from GPS, ran 0.05-0.15 m/s off (docs/filter.md)."""
+    P_eps = P[EPS, EPS]
+    sensors = slice(NAV.stop, len(P))
+    K = P[EPS, sensors] @ F[DV, sensors].T             # E[eps w^T]
+    e_x_w = np.array((K[1, 2] - K[2, 1], K[2, 0] - K[0, 2], K[0, 1] - K[1, 0]))
+    return 0.5 * (P_eps @ f_n - np.trace(P_eps) * np.asarray(f_n, float)) - e_x_w
 
 
 def noise_matrix(array, C_nb):

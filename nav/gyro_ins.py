@@ -9,15 +9,15 @@ feedback and re-alignment. What is its own:
              navigation update);
   F, G       nav.errormodel.gyro_system_matrix / gyro_noise_matrix;
   Q          each output's white noise (two-sided PSD = one-sided datasheet density^2 / 2,
-             as the GF-INS's), the gyro biases' random walk 2 sigma^2 / tau (the driving
-             noise of the datasheet's Gauss-Markov instability), the accelerometer biases'
-             the GF-INS's bias_walk_psd: the two INSs differ by their gyros only;
-  scale factors  lumped into the biases as the GF-INS's (the engine's covariance bump),
-             the gyros' coherently over a change of rate (bias_bump);
+             as the GF-INS's), each bias's random walk 2 sigma^2 / tau (the driving noise of
+             the datasheet's Gauss-Markov instability): the accelerometers' are the
+             GF-INS's, the two INSs differ by their gyros only;
+  scale factors  lumped into the biases as the GF-INS's: the engine's scale-factor states,
+             one per output of the sample row, at the datasheets' sigmas;
   zero rate  parked, the mean compensated gyro rate of the epoch observes -dbg (R adds
              that mean's white noise, N^2 / (2 epoch_s));
-  sideslip   the lateral-velocity aiding with R for a correlated error (its attitude is
-             ~10x tighter than the GF-INS's: nav/defaults.toml, lateral_velocity_*);
+  sideslip   the lateral-velocity aiding as the GF-INS's, with its gyro biases as the
+             rate error that sets the aiding's averaging time (nav.control.LateralAiding);
   record     nav_dtype(6): the rate is the last sample's compensated rate, its 1-sigma from
              the gyro-bias variance and that sample's white noise N^2 rate / 2.
 """
@@ -27,7 +27,7 @@ import numpy as np
 
 from .errormodel import gyro_noise_matrix, gyro_system_matrix, noise_psd
 from .filter import AidedIns
-from .gyro_imu import GYRO, GyroImu
+from .gyro_imu import GyroImu
 from .mechanisation import GyroStrapdown
 from .states import DB, DB_ROW, DBA, DBG, DW, GYRO_INS_STATES, NAV, n_states
 
@@ -46,14 +46,9 @@ class GyroModel:
         self.n = GYRO_INS_STATES
         self.BIAS = DB_ROW
         white = np.r_[np.full(3, g.noise_density ** 2 / 2), np.full(3, a.noise_density ** 2 / 2)]
-        walk = np.r_[np.full(3, 2 * g.bias_instability_radps ** 2 / g.bias_correlation_s),
-                     np.full(3, cfg.bias_walk_psd)]
-        self.Q = noise_psd(white, walk)
-        self._scale_factor = np.r_[np.full(3, g.scale_factor), np.full(3, a.scale_factor)]
-        # the sideslip is no white noise: at 1 / epoch_s its samples are correlated over
-        # lateral_velocity_correlation_s, the same information as white ones this much larger
-        self.lateral_velocity_sigma_mps = cfg.lateral_velocity_sigma_mps * math.sqrt(
-            2 * cfg.lateral_velocity_correlation_s / cfg.epoch_s)
+        self.Q = noise_psd(white, np.r_[np.full(3, g.bias_walk_psd), np.full(3, a.bias_walk_psd)])
+        self.scale_factor_sigma = np.r_[np.full(3, g.scale_factor), np.full(3, a.scale_factor)]
+        self.RATE_ERROR = DBG             # omega_hat - omega = -dbg (+ white noise)
         self.start_sigmas = ((DBG, cfg.initial_gyro_bias_sigma_radps),
                              (DBA, cfg.initial_bias_sigma))
         self.realign_sigmas = ()            # no states besides the biases (kept)
@@ -71,18 +66,6 @@ class GyroModel:
     def error_model(ins, f_n, C_nb):
         """(F, G) after the INS ins propagated a block: its mean f_n, its attitude C_nb."""
         return gyro_system_matrix(ins.lat, ins.h, ins.v_n, C_nb, f_n), gyro_noise_matrix(C_nb)
-
-    def bias_bump(self, A, A_prev, b):
-        """The variance the lumped biases gain between epochs of mean outputs A_prev and A
-        (b: the bias estimates). Accelerometers: the GF-INS's (sf dA)^2. Gyros: sf omega's
-        variance, sf^2 omega^2, follows the compensated rate omega = A - b, so the increments
-        sf^2 |omega^2 - omega_prev^2| add up over a turn's entry (0 -> w) to its change,
-        (sf w)^2, and over its exit to the change back; (sf d omega)^2 per epoch summed to a
-        tenth of that over a 1 s roll-in, and the heading came out overconfident."""
-        var = (self._scale_factor * (A - A_prev)) ** 2
-        w, w_prev = A[GYRO] - b[GYRO], A_prev[GYRO] - b[GYRO]
-        var[GYRO] = self._scale_factor[GYRO] ** 2 * np.abs(w * w - w_prev * w_prev)
-        return var
 
     def rate_measurement(self, ins):
         """(omega_hat, H_omega, sigma) for the parked zero-rate measurement: the epoch's

@@ -49,6 +49,27 @@ def lateral_velocity(v_n, C_nb, sigma, n):
     return z, H, np.array(((sigma**2,),))
 
 
+def lateral_velocity_second_order(v_n, C_nb, P_ve):
+    """(mean, variance) of the lateral-velocity measurement's part second order in the
+    velocity and attitude errors u = (dv, eps) ~ N(0, P_ve) (P_ve: their 6 x 6 block), the
+    Gaussian second-order filter's terms for lateral_velocity.
+
+    The true body-y velocity is y^T v with y = exp([eps x]) y_hat, v = v_hat - dv, so to
+    second order v_b_hat - v_b = (first order) + (eps x y_hat).dv
+    - [(y_hat.eps)(eps.v_hat) - |eps|^2 (y_hat.v_hat)] / 2 = ... + u^T B u, whose mean is
+    tr(B P) and variance 2 tr(B P B P) for a Gaussian u.
+    """
+    y = C_nb[:, 1]
+    v = np.asarray(v_n, float)
+    B = np.zeros((6, 6))
+    # (eps x y).dv = -dv^T [y x] eps: the off-diagonal blocks, half each
+    B[:3, 3:] = -0.5 * skew(y)
+    B[3:, :3] = B[:3, 3:].T
+    B[3:, 3:] = -0.25 * (np.outer(y, v) + np.outer(v, y)) + 0.5 * (y @ v) * np.eye(3)
+    BP = B @ P_ve
+    return float(np.trace(BP)), float(2.0 * np.sum(BP * BP.T))
+
+
 def zero_velocity(v_n, sigma, n):
     """Alignment: parked, v_n = 0, 3 rows."""
     H = np.zeros((3, n))
@@ -56,16 +77,18 @@ def zero_velocity(v_n, sigma, n):
     return np.asarray(v_n, float).copy(), H, np.eye(3) * sigma**2
 
 
-def zero_rate(omega_ib_b, H_omega, C_nb, lat, sigma):
-    """Alignment: parked, the body turns with the Earth: omega_ib_b = C_bn omega_ie_n, 3 rows.
-    omega_ib_b is the INS's rate estimate, H_omega (3, n) its error domega = H_omega x (the
-    GF-INS: its rate state; the gyro INS: -dbg, as the gyro bias observation).
+def zero_rate(omega_ib_b, H_omega, C_nb, lat, sigma, n):
+    """Alignment: parked, the body turns with the Earth: omega_ib_b = C_bn omega_ie_n, 3 rows
+    of n error states. omega_ib_b is the INS's rate estimate, H_omega (3, k <= n) its error
+    domega = H_omega x over the first k states (the GF-INS: its rate state; the gyro INS:
+    -dbg, as the gyro bias observation).
 
     C_bn_hat = C_bn (I + [eps x]), so omega_hat - C_bn_hat w_ie = domega + C_bn [w_ie x] eps.
     """
     C_bn = C_nb.T
     w_ie = earth.omega_ie_n(lat)
     z = omega_ib_b - C_bn @ w_ie
-    H = np.array(H_omega, float)
+    H = np.zeros((3, n))
+    H[:, :H_omega.shape[1]] = H_omega
     H[:, EPS] = C_bn @ skew(w_ie)
     return z, H, np.eye(3) * sigma**2

@@ -72,6 +72,10 @@ class _Solution:
     def C_nb(self):
         return mat_from_quat(self.x[QUAT])
 
+    def accelerate(self, dv_n):
+        """Add dv_n (m/s, n) to the velocity: what the filter's model adds to the block."""
+        self.x[VEL] += dv_n
+
 
 class Strapdown(_Solution):
     """The GF-INS: integrates blocks of the array's outputs."""

@@ -31,6 +31,11 @@ class SensorSpec:
     bias_instability_mps2: float        # first-order Gauss-Markov bias, steady-state sigma
     bias_correlation_s: float
 
+    @property
+    def bias_walk_psd(self):
+        """(m/s^2)^2/s: the bias instability as the filter's random walk (bias_walk_psd)."""
+        return bias_walk_psd(self.bias_instability_mps2, self.bias_correlation_s)
+
 
 @dataclass(frozen=True)
 class GyroSpec:
@@ -44,6 +49,20 @@ class GyroSpec:
                                         # angle random walk ARW = noise_density / sqrt(2)
     bias_instability_radps: float       # first-order Gauss-Markov bias, steady-state sigma
     bias_correlation_s: float
+
+    @property
+    def bias_walk_psd(self):
+        """(rad/s)^2/s: the bias instability as the filter's random walk (bias_walk_psd)."""
+        return bias_walk_psd(self.bias_instability_radps, self.bias_correlation_s)
+
+
+def bias_walk_psd(sigma, tau):
+    """The PSD of the random walk a filter models a Gauss-Markov bias (steady-state sigma,
+    correlation time tau) with: its driving noise, 2 sigma^2 / tau. Over t << tau the two
+    grow alike (variance 2 sigma^2 t / tau); beyond, the walk's variance exceeds the
+    Gauss-Markov's bound sigma^2, the conservative side. (A first-order Gauss-Markov state
+    would decay the turn-on bias lumped into the same state with it.)"""
+    return 2 * sigma ** 2 / tau
 
 
 # datasheet key -> (spec field, datasheet unit to SI, default in a grade table); the

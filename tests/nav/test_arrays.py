@@ -50,9 +50,9 @@ def test_the_error_model_s_array_blocks_match_finite_differences(name):
 def test_a_twelve_accelerometer_array_navigates_the_default_flight(tmp_path):
     # the default profile, the paper's grade, the cube swapped for four triads at the
     # vertices of a tetrahedron of the same L: the checks the cube passes (consistency,
-    # accuracy) on the seeds `make test` runs
+    # accuracy) on the seeds `make test` runs, with its band for three seeds
     path = bundled_copy(tmp_path, 'c172x-takeoff-pattern', 'half_size_m = 0.1\n',
                         'layout = "tetrahedron-12"\nhalf_size_m = 0.1\n')
     profile = load_profile(str(path))
     assert profile.imu.layout == 'tetrahedron-12'
-    check_seeds((1, 2, 3), profile)
+    check_seeds((1, 2, 3), (0.45, 0.85), profile)

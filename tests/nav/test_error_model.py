@@ -149,7 +149,7 @@ def test_H_matches_finite_differences(which):
     # each model, and the size of what it takes differences of (what rounding is relative to)
     models = {
         "lateral": (lambda q: measurements.lateral_velocity(q['v'], q['C'], 1.0, N), speed),
-        "zero_rate": (lambda q: measurements.zero_rate(q['w'], H_OMEGA, q['C'], q['lat'], 1e-3),
+        "zero_rate": (lambda q: measurements.zero_rate(q['w'], H_OMEGA, q['C'], q['lat'], 1e-3, N),
                       np.linalg.norm(s['w']) + earth.OMEGA_E),
         "zero_velocity": (lambda q: measurements.zero_velocity(q['v'], 0.01, N), speed),
         "gps": (lambda q: measurements.gps((q['lat'], q['lon'], q['h'], q['v']), fix, N),

@@ -139,8 +139,8 @@ def test_zero_rate_H_observes_the_gyro_bias():
     omega, H_omega, sigma = model.rate_measurement(Ins)
 
     def z_of(q):
-        return measurements.zero_rate(u[:3] - q['b'][:3], H_omega, q['C'], q['lat'], sigma)[0]
-    _, H, R = measurements.zero_rate(omega, H_omega, s['C'], s['lat'], sigma)
+        return measurements.zero_rate(u[:3] - q['b'][:3], H_omega, q['C'], q['lat'], sigma, N)[0]
+    _, H, R = measurements.zero_rate(omega, H_omega, s['C'], s['lat'], sigma, N)
     H_fd = np.zeros_like(H)
     for j in range(N):
         dx = np.zeros(N)
@@ -190,8 +190,10 @@ def parked(seconds, spec):
 
 
 def test_parked_ideal_sensors_stay_at_numerical_level():
+    # through the alignment (past it, the second-order means of an uncertain attitude move
+    # the estimate by O(sigma^2), as they should: nav.errormodel.attitude_rectification)
     cfg = load_config(grade_name="ideal", alignment_s=60.0, gyro=gyro_grade("ideal"))
-    rows, _, _, fix = parked(120.0, gyro_grade("ideal"))
+    rows, _, _, fix = parked(59.0, gyro_grade("ideal"))
     state, P0 = ground_start(GyroModel(cfg, RATE), 0.0, fix, rows[:10], 0.0)
     ins = GyroIns(cfg, state, P0, RATE)
     ins.add_imu(rows)

@@ -13,12 +13,11 @@ from nav.tomlconfig import ConfigError, read_toml
 def test_defaults_load_and_convert_to_si():
     raw = read_toml(DEFAULTS_FILE)
     cfg = load_config()
-    # one conversion of each kind: degrees, mg, ug/sqrt(s) squared into a PSD
-    assert cfg.sigma_tilt_rad == pytest.approx(math.radians(raw["sigma_tilt_deg"]), rel=1e-15)
+    # one conversion of each kind: degrees, mg
+    assert cfg.linear_range_rad == pytest.approx(math.radians(raw["linear_range_deg"]),
+                                                 rel=1e-15)
     assert cfg.motion_threshold_mps2 == pytest.approx(raw["motion_threshold_mg"] * 1e-3 * G0,
                                                       rel=1e-15)
-    assert cfg.bias_walk_psd == pytest.approx((raw["bias_walk_ug_per_rts"] * 1e-6 * G0) ** 2,
-                                              rel=1e-15)
     # 10 Hz output of 0.1 s epochs: every epoch is output
     assert cfg.epochs_per_output == round(1 / (raw["output_rate_hz"] * raw["epoch_s"])) == 1
 
@@ -42,8 +41,10 @@ def edited(tmp_path, edits):
     ("output_rate_hz", "0.0", "> 0"),
     ("output_rate_hz", "3.0", "whole multiple of epoch_s"),    # 1/3 s is not 0.1 s epochs
     ("output_rate_hz", "20.0", "whole multiple of epoch_s"),   # faster than the epochs
-    ("bias_walk_ug_per_rts", "-140.0", ">= 0"),                # the PSD squares the sign away
-    ("sigma_tilt_deg", "nan", "finite number > 0"),
+    ("sigma_heading_deg", "nan", "finite number > 0"),
+    ("linear_range_deg", "0.0", "(0, 90]"),
+    ("max_track_angle_deg", "90.0", "(0, 90)"),                # a reversed heading would pass
+    ("realign_specific_force_tolerance_mps2", "-1.0", "> 0"),
     ("zupt_sigma_mps", "inf", "finite number > 0"),
     ("zupt_sigma_mps", "0.0", "> 0"),
     ("air_start_sigma_rate_dps", "-0.05", "> 0"),
@@ -76,7 +77,7 @@ def test_unknown_key_is_refused(tmp_path):
 
 
 @pytest.mark.parametrize("edits, per_output", [
-    ({"bias_walk_ug_per_rts": "0.0"}, 1),       # constant biases: a model, not an error
+    ({"linear_range_deg": "90.0"}, 1),          # no refusal short of a quarter turn
     ({"divergence_window_fixes": "1", "divergence_rejections": "1",
       "realign_after_rejections": "1"}, 1),
     ({"epoch_s": "1.0", "output_rate_hz": "1.0"}, 1),

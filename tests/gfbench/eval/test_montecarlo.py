@@ -4,7 +4,9 @@ Consistency bounds are the ones tests/nav/test_filter.py accepts for this filter
 ensemble figures: within-1-sigma fractions of 55-80 % (velocity, attitude, rate) and
 45-90 % (position) mean errors of sigma / z with erf(z / sqrt 2) = fraction, i.e. an RMS
 error / RMS sigma ratio of 0.78-1.32 (position 0.61-1.67) and a NEES of 0.61-1.75 times
-its dof (position 0.37-2.8).
+its dof (position 0.37-2.8). The vertical velocity's is 40-80 % (tests/nav/test_filter.py:
+the tilt error's second-order specific force), a ratio of 0.78-1.91, and so the velocity
+block's NEES 0.61-2.37 times its dof ((2 x 1.32^2 + 1.91^2) / 3).
 """
 import json
 import math
@@ -18,9 +20,9 @@ from gfbench.eval.score import score
 from gfbench.offline.runs import run_offline
 from helpers import offline_run
 
-RATIO = {'position': (0.61, 1.67), 'other': (0.78, 1.32)}
-ANEES = {'position': (0.37, 2.8), 'other': (0.61, 1.75)}
-GROUP = {'north_m': 'position', 'east_m': 'position', 'down_m': 'position'}
+RATIO = {'position': (0.61, 1.67), 'vd': (0.78, 1.91), 'other': (0.78, 1.32)}
+ANEES = {'position': (0.37, 2.8), 'velocity': (0.61, 2.37), 'other': (0.61, 1.75)}
+GROUP = {'north_m': 'position', 'east_m': 'position', 'down_m': 'position', 'vd_mps': 'vd'}
 
 
 def check_consistency(doc):
@@ -28,7 +30,7 @@ def check_consistency(doc):
         lo, hi = RATIO[GROUP.get(key, 'other')]
         assert lo <= c['ratio'] <= hi, (key, c)
     for block, a in doc['anees'].items():
-        lo, hi = ANEES['position' if block == 'position' else 'other']
+        lo, hi = ANEES.get(block, ANEES['other'])
         assert lo * a['dof'] <= a['time_mean'] <= hi * a['dof'], (block, a)
 
 

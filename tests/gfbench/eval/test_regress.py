@@ -494,13 +494,18 @@ def test_updating_the_baseline_keeps_its_comments(tmp_path):
     assert not f.read_text().startswith(head) and load(f).paired.margin == 0.02
 
 
+WALK = 30 * 1e-6 * 9.80665   # m/s^2/sqrt(s)
+
+
 @pytest.mark.slow
-def test_a_real_bias_walk_change_fails_only_the_paired_check(tmp_path, monkeypatch, capsys):
+def test_a_real_process_noise_change_fails_only_the_paired_check(tmp_path, monkeypatch,
+                                                                 capsys):
     """Issue #18 flown: c310-racetrack seeds 1-6 (6: the fewest a 95 % interval takes; this
     profile reacts as the issue says, the f16 hardly does) recorded as a baseline on this
-    tree, then flown again with the filter's lumped-bias walk at 200 ug/sqrt(s) instead of
-    140 (its PSD x (200/140)^2, the config nav.config loads, scaled): no run regresses, the
-    paired roll, pitch and velocity checks do. 15-30 s: one truth, 12 runs in this process."""
+    tree, then flown again with a lumped-bias walk of 30 ug/sqrt(s) in the filter's model
+    that the datasheet has not (the kind of walk issue 14 removed; as the instability's
+    driving noise in the config nav.config loads): no run regresses, the paired roll,
+    pitch and velocity checks do. 15-30 s: one truth, 12 runs in this process."""
     base = tmp_path / 'baseline.toml'
     shutil.copy(BASELINE_FILE, base)            # the repo's tolerances and [paired]
     args = ['c310-racetrack', '--seeds', '6', '--baseline', str(base)]
@@ -509,7 +514,9 @@ def test_a_real_bias_walk_change_fails_only_the_paired_check(tmp_path, monkeypat
 
     def noisier(*a, **kw):
         cfg = load_config(*a, **kw)
-        return replace(cfg, bias_walk_psd=cfg.bias_walk_psd * (200 / 140) ** 2)
+        s = cfg.sensor          # a walk of WALK: its instability's driving noise 2 sigma^2 / tau
+        sigma = WALK * math.sqrt(s.bias_correlation_s / 2)
+        return replace(cfg, sensor=replace(s, bias_instability_mps2=sigma))
     monkeypatch.setattr(pipeline, 'load_config', noisier)
     status, root = run_cli(tmp_path, *args)
     assert status == 1

@@ -60,16 +60,17 @@ def test_a_replay_with_another_filter_runs_that_filter(bus_run, tmp_path):
 
 def test_a_replay_takes_another_nav_config(bus_run, tmp_path):
     text = DEFAULTS_FILE.read_text()
-    assert 'bias_walk_ug_per_rts = 140.0' in text
-    same, walk = tmp_path / 'same.toml', tmp_path / 'walk.toml'
+    line = 'lateral_velocity_sigma_mps = 0.15'
+    assert line in text
+    same, slip = tmp_path / 'same.toml', tmp_path / 'slip.toml'
     same.write_text(text)
-    walk.write_text(text.replace('bias_walk_ug_per_rts = 140.0', 'bias_walk_ug_per_rts = 200.0'))
+    slip.write_text(text.replace(line, 'lateral_velocity_sigma_mps = 0.30'))
     old = read_run(bus_run).states.tobytes()
-    # a copy of the defaults is the defaults: the recorded output; a larger bias walk in
-    # Q changes the covariance from the first epoch, and so the gains and the states
+    # a copy of the defaults is the defaults: the recorded output; a larger sideslip sigma
+    # changes the lateral aiding's R from the alignment's end, and so the gains and the states
     assert read_run(replay(bus_run, tmp_path / 'a.mcap', config_file=same).path) \
         .states.tobytes() == old
-    assert read_run(replay(bus_run, tmp_path / 'b.mcap', config_file=walk).path) \
+    assert read_run(replay(bus_run, tmp_path / 'b.mcap', config_file=slip).path) \
         .states.tobytes() != old
 
 
