@@ -27,8 +27,12 @@ Units
     at the edges: TOML files, the command line and reports, converted once.
 Errors
     Every error is *estimated minus true*: dr = r_hat - r, dv = v_hat - v,
-    domega = omega_hat - omega, db = b_hat - b; the attitude error eps (in n) is
-    defined by C_nb_hat = (I - [eps x]) C_nb.
+    domega = omega_hat - omega, db = b_hat - b; the attitude error eps = (eps_N, eps_E,
+    eps_D) in n is the tilt eps_t = (eps_N, eps_E, 0), then the heading eps_D about D:
+    C_nb = R(eps_D e_D) R(eps_t) C_nb_hat (R(theta): the rotation by the rotation vector
+    theta), so C_nb_hat = (I - [eps x]) C_nb to first order. (As one rotation vector, a
+    heading error would tilt the tilt by half its angle at second order: a tilt tied to
+    the biases would no longer cancel their specific force; nav.errormodel.turn_tilt.)
 
 The filters' design and figures: docs/filter.md; numba and its cache: docs/performance.md.
 """

@@ -30,6 +30,8 @@ class NavConfig:
     air_start_sigma_rate_radps: float
     lateral_velocity_sigma_mps: float
     lateral_velocity_correlation_s: float
+    lateral_velocity_trim_sigma_mps: float
+    lateral_velocity_trim_correlation_s: float
     linear_range_rad: float             # the attitude sigma the linear error model holds to
     zupt_sigma_mps: float
     zero_rate_sigma_radps: float
@@ -85,6 +87,8 @@ _KEYS = {
     "air_start_sigma_rate_dps": (float, *_POSITIVE),
     "lateral_velocity_sigma_mps": (float, *_POSITIVE),
     "lateral_velocity_correlation_s": (float, *_POSITIVE),
+    "lateral_velocity_trim_sigma_mps": (float, *_POSITIVE),
+    "lateral_velocity_trim_correlation_s": (float, *_POSITIVE),
     "linear_range_deg": (float, "an angle in (0, 90] deg", lambda v: 0 < v <= 90),
     "zupt_sigma_mps": (float, *_POSITIVE),
     "zero_rate_sigma_dps": (float, *_POSITIVE), "motion_threshold_mg": (float, *_POSITIVE),
@@ -135,6 +139,8 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
         air_start_sigma_rate_radps=t["air_start_sigma_rate_dps"] * d2r,
         lateral_velocity_sigma_mps=t["lateral_velocity_sigma_mps"],
         lateral_velocity_correlation_s=t["lateral_velocity_correlation_s"],
+        lateral_velocity_trim_sigma_mps=t["lateral_velocity_trim_sigma_mps"],
+        lateral_velocity_trim_correlation_s=t["lateral_velocity_trim_correlation_s"],
         linear_range_rad=t["linear_range_deg"] * d2r,
         zupt_sigma_mps=t["zupt_sigma_mps"], zero_rate_sigma_radps=t["zero_rate_sigma_dps"] * d2r,
         motion_threshold_mps2=t["motion_threshold_mg"] * 1e-3 * G0,

@@ -6,7 +6,8 @@ either INS (the IMU and the INS model are passed in: `imu.specific_force`, `mode
   EpochBlocks          cuts the IMU sample runs into epochs (cfg.epoch_s of samples each);
   Alignment            the parked alignment phase of a ground start and its motion check;
   parked_measurements  the (z, H, R) due at an epoch's end while aligning: zero velocity
-                       and zero rate;
+                       and zero rate; parked_specific_force, the one its model is
+                       linearised about;
   LateralAiding        fixed-wing mode's body-lateral velocity: its second-order terms, and
                        the rule refusing it beyond the attitude's linear range;
   AttitudeCheck        at each fix, whether the attitude is lost (beyond the linear range,
@@ -16,17 +17,18 @@ either INS (the IMU and the INS model are passed in: `imu.specific_force`, `mode
                        and the record of every gated fix (INNOVATION_DTYPE);
   Health               the divergence rule: the first divergence is kept, (t, reason).
 """
+import math
 from collections import deque
 
 import numpy as np
 
-from . import measurements, realign
+from . import earth, measurements, realign
 from .config import whole_ratio
 from .sensor_spec import G0
-from .states import DV, EPS, INNOVATION_DTYPE
+from .states import EPS, INNOVATION_DTYPE
 from .stats import chi2_ppf
 
-VE = slice(DV.start, EPS.stop)      # the velocity and attitude errors, adjacent
+REALIGN_PAIR_S = 1.5                # the longest interval a re-alignment's fix pair spans
 LOOP_AVERAGING = 4 / 3 * 2 ** 0.5   # 8 z / (1 + 4 z^2) at z = 1 / sqrt 2 (LateralAiding)
 
 
@@ -93,6 +95,18 @@ class Alignment:
                 "the aircraft must stay parked for the declared alignment_s")
 
 
+def parked_specific_force(lat, h):
+    """The true specific force in n of a parked vehicle (m/s^2): gravity's reaction, normal
+    gravity at (lat, h) upwards. Parked, the error model is linearised about it (and the
+    levelled attitude: nav.filter's AidedIns._error_model), not about the INS's estimate:
+    C_nb f_b - C_nb_hat f_b_hat has the second-order part (C_nb_hat db) x eps beyond the
+    first-order model about the estimate, which about the truth is in the first-order term
+    itself; with the tilt tied to the biases (their split unobservable parked), the
+    velocity updates took its change, as the vertical bias is learned, for information on
+    the split."""
+    return np.array([0.0, 0.0, -earth.gravity_down(lat, h)])
+
+
 def parked_measurements(model, n, ins, C_nb):
     """The pseudo-measurements of an epoch's end while aligning, (z, H, R) each for n error
     states: zero velocity and zero rate (w.r.t. the Earth). From the INS ins and C_nb, the
@@ -106,14 +120,16 @@ class LateralAiding:
     """Fixed-wing mode's body-lateral velocity ~ 0, and the rule for when it cannot be
     trusted (nav/defaults.toml, linear_range_deg).
 
-    The sideslip is no white noise: a first-order Gauss-Markov error (lateral_velocity_sigma
-    _mps, _correlation_s), sampled every epoch. What matters is its mean over the time the
+    The sideslip is no white noise: first-order Gauss-Markov errors, that of the manoeuvres
+    (lateral_velocity_sigma_mps, _correlation_s) and the trim's (lateral_velocity_trim_*),
+    steady over a leg, sampled every epoch. What matters is their mean over the time the
     filter averages the aiding over: a heading the aiding holds against a rate random walk
     is, in steady state, a second-order loop of natural frequency w_n = sigma_rate /
     sigma_heading and damping 1 / sqrt(2), whose noise bandwidth w_n (1 + 4 z^2) / (8 z)
     makes its averaging time T = 1.89 sigma_heading / sigma_rate (from P: the GF-INS ~2 s,
     the gyro INS minutes). R is the white variance carrying that mean's information
-    (gm_white_sigma). Its model is linear in the velocity and attitude errors, so
+    (nav.measurements.gm_white_sigma, lateral_velocity_sigma). Its model is linear in the
+    velocity and attitude errors, so
       - its second-order part is taken about its mean, its variance added to R
         (de-weighted: counted when that variance exceeds the sideslip's own);
       - it is refused (counted) while the attitude's 1-sigma, the root of the trace of its
@@ -123,6 +139,10 @@ class LateralAiding:
     def __init__(self, cfg, rate_states):
         self.cfg, self.rate_states = cfg, rate_states
         self.linear_range = cfg.linear_range_rad
+        # the sideslip's Gauss-Markov components: (sigma, tau) of the manoeuvres', the trim's
+        self._sideslip = np.array([
+            (cfg.lateral_velocity_sigma_mps, cfg.lateral_velocity_correlation_s),
+            (cfg.lateral_velocity_trim_sigma_mps, cfg.lateral_velocity_trim_correlation_s)])
         self.gate_nis = chi2_ppf(cfg.gps_gate_probability, 1)
         self.used = self.deweighted = self.refused = 0
         self.gated_since_fix = None           # all epochs since the last fix gated out?
@@ -130,48 +150,29 @@ class LateralAiding:
     def measurement(self, v_n, C_nb, P, n):
         """(z, H, R) of the aiding at the INS's v_n and C_nb for the covariance P (n error
         states), or None when refused."""
-        cfg = self.cfg
-        if np.sqrt(np.trace(P[EPS, EPS])) > self.linear_range:
+        e = EPS.start
+        if math.sqrt(P[e, e] + P[e + 1, e + 1] + P[e + 2, e + 2]) > self.linear_range:
             self.refused += 1
             return None
-        rate_var = np.mean(np.diag(P)[self.rate_states])
-        T = LOOP_AVERAGING * np.sqrt(P[EPS, EPS][2, 2] / rate_var) if rate_var > 0 else np.inf
-        sigma = gm_white_sigma(cfg.lateral_velocity_sigma_mps,
-                               cfg.lateral_velocity_correlation_s, cfg.epoch_s, T)
-        z, H, R = measurements.lateral_velocity(v_n, C_nb, sigma, n)
-        mean, var = measurements.lateral_velocity_second_order(v_n, C_nb, P[VE, VE])
-        if var > sigma ** 2:
-            self.deweighted += 1
-        return z - mean, H, R + var
+        z, H, R, deweighted = measurements.lateral_velocity_aiding(
+            v_n, C_nb, P, n, self.rate_states.start, self._sideslip, self.cfg.epoch_s,
+            LOOP_AVERAGING)
+        self.deweighted += deweighted
+        return z, H, R
 
-    def gate(self, nis):
-        """Whether the innovation (its NIS) is taken; counts the refusal if not."""
-        taken = nis <= self.gate_nis
+    def gated(self, taken):
+        """Count whether the gate (gate_nis on its NIS) took the aiding's innovation."""
         self.gated_since_fix = (self.gated_since_fix is not False) and not taken
         if taken:
             self.used += 1
         else:
             self.refused += 1
-        return taken
 
     def gated_out(self):
         """Whether the gate refused the aiding at every epoch since the last fix (a body
         lateral velocity far beyond the sideslip's: the heading is wrong); starts over."""
         out, self.gated_since_fix = bool(self.gated_since_fix), None
         return out
-
-
-def gm_white_sigma(sigma, tau, dt, T):
-    """The sigma of white samples every dt that carry the information a first-order
-    Gauss-Markov error (sigma, correlation time tau) sampled every dt gives over a time T:
-    the variance of its mean over T is 2 sigma^2 (tau / T) (1 - (tau / T)(1 - e^(-T/tau))),
-    that of T / dt white samples sigma_w^2 dt / T. T >> tau: sigma sqrt(2 tau / dt); T = dt
-    (<< tau): sigma, one sample's worth."""
-    T = max(T, dt)
-    if not np.isfinite(T):
-        return sigma * np.sqrt(2 * tau / dt)
-    r = tau / T
-    return sigma * np.sqrt(2 * r * (1 - r * (1 - np.exp(-1 / r))) * T / dt)
 
 
 class AttitudeCheck:
@@ -221,7 +222,8 @@ class GpsControl:
         self.gate_nis = chi2_ppf(cfg.gps_gate_probability, measurements.GPS_SIZE)
         self._queue = deque()
         self._reject_streak = 0
-        self._prev_fix = None
+        self._recent_fixes = deque()          # the fixes gated in the last REALIGN_PAIR_S
+        self.fix_interval_s = math.inf        # between the last two fixes gated
         self.rejected = 0
         self.stale_fixes = 0                  # measured before a re-alignment, come after it
         self.realignments = []                # (t, reason) of each re-alignment from GPS
@@ -251,9 +253,18 @@ class GpsControl:
         why the attitude is lost (AttitudeCheck); a fix taken for a re-alignment is not
         fused, nor one that finds the attitude beyond the linear range (its update would
         be the linear model's far outside its range; paper mode fuses it, as the paper's
-        filter does). Re-aligning needs a pair of fixes <= 1.5 s apart at speed."""
+        filter does). Re-aligning needs a pair of fixes at most REALIGN_PAIR_S apart, at
+        speed: the fix and the oldest of those since (the GPS acceleration it takes has the
+        noise sqrt(2) sigma_v over their interval: a 10 Hz receiver's consecutive fixes gave
+        ~8 deg of tilt sigma, beyond the linear range)."""
         cfg = self.cfg
-        prev, self._prev_fix = self._prev_fix, fix
+        recent = self._recent_fixes
+        while recent and recent[0]['t_s'] < fix['t_s'] - REALIGN_PAIR_S - 1e-9:
+            recent.popleft()
+        prev = recent[0] if recent else None
+        if recent:
+            self.fix_interval_s = float(fix['t_s'] - recent[-1]['t_s'])
+        recent.append(fix)
         refused = beyond_linear_range and cfg.mode != "paper"
         accepted = nis <= self.gate_nis and not refused
         if not accepted:
@@ -263,7 +274,7 @@ class GpsControl:
                 if self._reject_streak >= cfg.realign_after_rejections else None)
         # the paper's filter has no re-alignment: `paper` mode shows what it does alone
         if (cfg.mode != "paper" and attitude_lost is not None
-                and prev is not None and fix['t_s'] - prev['t_s'] <= 1.5
+                and prev is not None
                 and np.hypot(*fix['v_n'][:2]) >= cfg.realign_min_speed_mps):
             self._realign_reason = attitude_lost
             accepted = False

@@ -103,25 +103,125 @@ def navigation_blocks(F, lat, h, v_n, f_n):
     F[EPS, EPS] = -jit.skew((w_ie[0] + w_en[0], w_en[1], w_ie[2] + w_en[2]))
 
 
-def attitude_rectification(P, F, f_n):
-    """The second-order mean of the true specific force in n about the INS's, given the
-    errors x ~ N(0, P) (m/s^2): the Gaussian second-order filter's mean term, which the
-    linear filter's propagation leaves out. P and F are a model's error state's, the
-    navigation error first, its sensor errors after. About the estimate the truth is
-    C_nb = exp([eps x]) C_nb_hat and f_b = f_b_hat - df_b, so with w = C_nb_hat df_b the
-    sensors' specific-force error in n (w = F[DV, sensors] x)
-        f_n = f_n_hat + eps x f_n_hat - w + [eps x]^2 f_n_hat / 2 - eps x w + ...
-    and [eps x]^2 = eps eps^T - |eps|^2 I: its mean beyond the INS's is
-    (P_eps - tr(P_eps) I) f_n / 2 - E[eps x w]. Level, the first term is
-    g (sigma_N^2 + sigma_E^2) / 2 downwards: the true vertical of a tilt uncertain by sigma
-    leans off the INS's, and its specific force has less of -g along the INS's vertical.
-    At the GF-INS's ~1.5 deg of tilt sigma that is 0.7 mg, and without it the vertical
-    velocity, sigma ~0.02 m/s from GPS, ran 0.05-0.15 m/s off (docs/filter.md)."""
-    P_eps = P[EPS, EPS]
-    sensors = slice(NAV.stop, len(P))
-    K = P[EPS, sensors] @ F[DV, sensors].T             # E[eps w^T]
-    e_x_w = np.array((K[1, 2] - K[2, 1], K[2, 0] - K[0, 2], K[0, 1] - K[1, 0]))
-    return 0.5 * (P_eps @ f_n - np.trace(P_eps) * np.asarray(f_n, float)) - e_x_w
+@njit(cache=True)
+def turn_tilt(P, angle):
+    """The covariance P (in place) after a feedback that turned the INS's heading by angle
+    (rad, about D): the reset's Jacobian of the attitude error the nav package defines (the
+    tilt, then the heading). With C_nb = R(psi e_D) R(eps_t) C_nb_hat, correcting by (x_t,
+    x_psi) leaves the tilt error R(x_psi e_D) (eps_t - x_t): it turns with the heading, so
+    its rows and columns of P turn by angle about D. Without it a tilt tied to the biases
+    no longer cancels their specific force in the model after a heading correction (the
+    model maps the biases through the turned C_nb_hat), and the velocity updates take the
+    difference for information on the tie (parked: a tilt 3x too confident after 60 s with
+    tactical gyros, whose heading the Earth rate corrects)."""
+    if angle == 0.0:
+        return
+    c, s = math.cos(angle), math.sin(angle)
+    i, j = EPS.start, EPS.start + 1
+    for k in range(P.shape[0]):
+        a, b = P[i, k], P[j, k]
+        P[i, k], P[j, k] = c * a - s * b, s * a + c * b
+    for k in range(P.shape[0]):
+        a, b = P[k, i], P[k, j]
+        P[k, i], P[k, j] = c * a - s * b, s * a + c * b
+
+
+@njit(cache=True)
+def add_velocity_noise(P, Q_v):
+    """P's velocity block (in place) plus Q_v (3, 3)."""
+    for a in range(3):
+        for b in range(3):
+            P[DV.start + a, DV.start + b] += Q_v[a, b]
+
+
+@njit(cache=True)
+def reset(P, scale, x, k, turn):
+    """The engine's reset after a feedback of x, in place: its states from k on (the
+    scale-factor errors) come off the estimates scale, and, if turn, P takes the reset's
+    Jacobian of the heading correction (turn_tilt). One compiled call: it runs every epoch."""
+    for j in range(len(scale)):
+        scale[j] -= x[k + j]
+    if turn:
+        turn_tilt(P, x[EPS.stop - 1])
+
+
+def second_order_terms(P, F, f_n):
+    """(mean (3,), covariance (3, 3)) of the true specific force in n beyond the INS's and
+    beyond the first-order model, given the errors x ~ N(0, P) (m/s^2): the Gaussian
+    second-order filter's terms. F is a model's error-state F (P may hold more states: the
+    engine's appended ones, not the model's sensors), the navigation error first, its
+    sensor errors after. About the estimate the truth is C_nb = R(psi e_D) R(eps_t) C_nb_hat
+    (the nav package's attitude error: the tilt eps_t, then the heading psi; as a rotation
+    vector eps, exp([eps x]) and the product differ by [(psi e_D x eps_t) x] / 2 at second
+    order) and f_b = f_b_hat - df_b, so with w = C_nb_hat df_b the sensors' specific-force
+    error in n (w = F[DV, sensors] x)
+        f_n = f_n_hat + eps x f_n_hat - w + [eps x]^2 f_n_hat / 2
+              + (psi e_D x eps_t) x f_n_hat / 2 - eps x w + ...
+    Each component of the second-order part is a quadratic form x^T B_i x, of mean
+    tr(B_i P) and covariances 2 tr(B_i P B_j P) (Gaussian x). The mean, with [eps x]^2 =
+    eps eps^T - |eps|^2 I: (P_eps - tr(P_eps) I) f_n / 2 + E[psi e_D x eps_t] x f_n / 2
+    - E[eps x w]. Level, its first term is g (sigma_N^2 + sigma_E^2) / 2 downwards: the true
+    vertical of a tilt uncertain by sigma leans off the INS's, and its specific force has
+    less of -g along the INS's vertical; at the GF-INS's ~1.5 deg of tilt sigma that is
+    0.7 mg, and without it the vertical velocity, sigma ~0.02 m/s from GPS, ran 0.05-0.15
+    m/s off. The spread, g sigma^2 at that tilt (7 mm/s^2), is what the velocity sees of
+    the tilt error beyond the linear model (docs/filter.md)."""
+    return _second_order_terms(P, F, np.asarray(f_n, float))
+
+
+@njit(cache=True)
+def _second_order_terms(P, F, f_n):
+    # compiled: it runs every epoch. Over u = (eps, the model's sensor states), P_u and the
+    # docstring's B_i, (3 + sensors) square
+    e, k = EPS.start, F.shape[0]
+    d = 3 + k - NAV.stop
+    idx = np.empty(d, np.int64)
+    for a in range(3):
+        idx[a] = e + a
+    for a in range(NAV.stop, k):
+        idx[3 + a - NAV.stop] = a
+    Pu = np.empty((d, d))
+    for a in range(d):
+        for b in range(d):
+            Pu[a, b] = P[idx[a], idx[b]]
+    T = -matmul(jit.skew(f_n), np.array(((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))))
+    BP = np.empty((3, d, d))
+    for i in range(3):
+        B = np.zeros((d, d))
+        # [eps x]^2 f / 2: (eps (eps.f) - |eps|^2 f)_i / 2
+        for a in range(3):
+            B[i, a] += 0.25 * f_n[a]
+            B[a, i] += 0.25 * f_n[a]
+            B[a, a] -= 0.5 * f_n[i]
+        # psi (e_D x eps_t) x f / 2 = psi (T eps)_i / 2, (e_D x eps_t) = R eps, T = -[f x] R
+        for a in range(3):
+            B[2, a] += 0.25 * T[i, a]
+            B[a, 2] += 0.25 * T[i, a]
+        # -(eps x w)_i = eps^T [e_i x] M s, M = F[DV, sensors]
+        j1, j2 = (i + 1) % 3, (i + 2) % 3        # [e_i x]: +1 at (j2, j1), -1 at (j1, j2)
+        for s in range(NAV.stop, k):
+            u = 3 + s - NAV.stop
+            v1 = 0.5 * F[DV.start + j1, s]
+            v2 = 0.5 * F[DV.start + j2, s]
+            B[j2, u] += v1
+            B[u, j2] += v1
+            B[j1, u] -= v2
+            B[u, j1] -= v2
+        BP[i] = matmul(B, Pu)
+    mean = np.empty(3)
+    cov = np.empty((3, 3))
+    for i in range(3):
+        m = 0.0
+        for a in range(d):
+            m += BP[i, a, a]
+        mean[i] = m
+        for j in range(i, 3):
+            c = 0.0
+            for a in range(d):
+                for b in range(d):
+                    c += BP[i, a, b] * BP[j, b, a]
+            cov[i, j] = cov[j, i] = 2.0 * c
+    return mean, cov
 
 
 def noise_matrix(array, C_nb):

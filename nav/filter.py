@@ -15,13 +15,14 @@ The engine appends to the model's error states one scale-factor error per IMU ou
 (SCALE): eq. (23) lumps dsr_j A_j into the bias, and a constant dsr_j moves it by dsr_j dA_j
 whenever the output changes, coherently over a turn's entry (a noise per epoch summed to a
 tenth of it over a 1 s roll-in). The velocity takes the second-order mean of its specific
-force (nav.errormodel.attitude_rectification).
+force (nav.errormodel.second_order_terms), and its spread as a noise.
 A model supplies what differs: `imu` (sample width, a row's specific force), `cfg`, `n`,
 `BIAS` (its bias states, one per IMU output), `strapdown`, `error_model` (F, G), `Q`,
 `scale_factor_sigma` (per output), `rate_measurement`, `RATE_ERROR` (its rate-error states),
 `record_variances` and its own states' sigmas at a start and a re-alignment. Outputs
 accumulate in `states` (nav_dtype records) and `innovations` (INNOVATION_DTYPE records).
 """
+import math
 from collections import deque
 
 import numpy as np
@@ -29,6 +30,7 @@ import numpy as np
 from . import earth, kalman, measurements, realign
 from .config import HISTORY_EPOCHS
 from .control import (
+    REALIGN_PAIR_S,
     Alignment,
     AlignmentError,
     AttitudeCheck,
@@ -37,15 +39,26 @@ from .control import (
     Health,
     LateralAiding,
     parked_measurements,
+    parked_specific_force,
 )
-from .errormodel import attitude_rectification, noise_matrix, noise_psd, system_matrix
+from .errormodel import (
+    add_velocity_noise,
+    noise_matrix,
+    noise_psd,
+    reset,
+    second_order_terms,
+    system_matrix,
+    turn_tilt,
+)
+from .gyro_imu import GyroImu
 from .history import EpochHistory
 from .mechanisation import Strapdown
 from .output import StateLog
-from .rotation import mat_from_euler, quat_from_mat, skew
+from .rotation import mat_from_euler, mat_from_quat, quat_from_mat, quat_from_rotvec, skew
 from .states import DB, DW, EPS, NavState, covariance, n_states, nav_sigmas
 
-__all__ = ["AidedIns", "AlignmentError", "GfIns", "GfModel", "ground_start"]
+__all__ = ["AidedIns", "AlignmentError", "GfIns", "GfModel", "ground_start",
+           "specific_force_outputs"]
 
 
 class GfModel:
@@ -80,10 +93,10 @@ class GfModel:
         """(omega_hat, H_omega, sigma) for the parked zero-rate measurement: the rate state."""
         return ins.omega_ib_b, self._H_omega, self.cfg.zero_rate_sigma_radps
 
-    @staticmethod
-    def record_variances(P):
-        """The variances of a nav_dtype record's 1-sigma fields: the layouts are the same."""
-        return np.diag(P)
+    def record_variances(self, P):
+        """The variances of a nav_dtype record's 1-sigma fields, from the engine's P (its
+        first states the model's): the layouts are the same."""
+        return np.diag(P)[:self.n]
 
 
 class AidedIns:
@@ -112,16 +125,18 @@ class AidedIns:
         self.attitude = AttitudeCheck(cfg, self.lateral)
         self.history = EpochHistory(self.n, self.dt, self.ins)
         self._A_prev = None                   # the previous block's mean outputs
+        # parked, the error model is linearised about the levelled attitude (None: flying)
+        self._level_C_nb = self.ins.C_nb if self.aligning else None
         # (end time, mean outputs) of the recent blocks: a re-alignment's fix pair may be
-        # up to HISTORY_EPOCHS old (latency) and 1.5 s apart
-        self._recent_A = deque(maxlen=HISTORY_EPOCHS + int(round(1.5 / cfg.epoch_s)))
+        # up to HISTORY_EPOCHS old (latency) and REALIGN_PAIR_S apart
+        self._recent_A = deque(maxlen=HISTORY_EPOCHS + int(round(REALIGN_PAIR_S / cfg.epoch_s)))
         # the bias and scale-factor states, and their estimates and covariance at the last
         # good fix (with the block mean outputs then)
         self._bias_idx = np.arange(model.n)[model.BIAS]
-        self._sensor_idx = np.r_[self._bias_idx, np.arange(self.n)[self.SCALE]]
+        # the biases, a model's last states, and the scale factors after them
+        self._sensor_idx = slice(self._bias_idx[0], self.n)
         self._sensor_accepted = None
-        self.log = StateLog(m, cfg.epochs_per_output,
-                            lambda P: model.record_variances(P[:model.n, :model.n]))
+        self.log = StateLog(m, cfg.epochs_per_output, model.record_variances)
         self.log.write(self.ins, self.P, self.aligning)
 
     # -- inputs ------------------------------------------------------------------------
@@ -171,6 +186,8 @@ class AidedIns:
         A_mean = block.sum(0) / len(block)
         self.alignment.check_parked(A_mean, ins.t)
         C_nb = self._propagate(block, A_mean)
+        if self._level_C_nb is not None and not self.aligning:
+            self._leave_alignment(C_nb)
         x = np.zeros(self.n)
         for fix in self.gps.due(ins.t, self.history):
             x = self._update_gps(x, fix)
@@ -193,28 +210,82 @@ class AidedIns:
         f_n = ins.run(block, self.dt)
         self._recent_A.append((ins.t, A_mean))
         C_nb = ins.C_nb
-        F, G = model.error_model(ins, f_n, C_nb)
-        nm = self.n_model
-        if not self.aligning:
-            # the second-order mean of the block's specific force (not while parked: there
-            # the zero-velocity updates hold v to 0.02 m/s, and this shift, outside the
-            # linear model, had them "learn" the tilt the velocity cannot see)
-            ins.accelerate(attitude_rectification(self.P[:nm, :nm], F, f_n) * cfg.epoch_s)
-        Phi_model, Qd_model = kalman.discretise(F, G, model.Q, cfg.epoch_s)
-        Phi, Qd = np.eye(self.n), np.zeros((self.n, self.n))
-        Phi[:nm, :nm], Qd[:nm, :nm] = Phi_model, Qd_model
+        F, G = self._error_model(f_n, C_nb)
+        flying = self._level_C_nb is None
+        if flying:
+            # the second-order part of the block's specific force: its mean into the
+            # velocity, its spread a noise on it (parked, the velocity updates take the whole
+            # part into the biases: _leave_alignment)
+            mean, spread = second_order_terms(self.P, F, f_n)
+            ins.accelerate(mean, cfg.epoch_s)
         # the bias errors step by the scale-factor errors times dA at the block's start,
         # db += dsr dA, before the block propagates them: Phi (I + E), E[BIAS, SCALE] = dA
-        Phi[:nm, self.SCALE] = Phi_model[:, model.BIAS] * dA
-        self.P = kalman.predict(self.P, Phi, Qd)
+        self.P, Phi = kalman.propagate(self.P, F, G, model.Q, cfg.epoch_s, self._bias_idx, dA)
+        if flying:
+            add_velocity_noise(self.P, self._second_order_noise(spread))
         self.history.remember(ins, Phi)
         return C_nb
+
+    def _second_order_noise(self, spread):
+        """The second-order part's spread (3, 3) as the velocity noise of an epoch. That
+        part is a quadratic form in the errors, the tilt's mostly: its correlation is the
+        square of the tilt error's, integral time scale tau / 2, with tau the tilt's
+        correlation time, 1 / w_n of the loop GPS holds it in against the rate error,
+        sigma_tilt / sigma_rate (from P). Over the fix interval T the velocity takes what a
+        Gauss-Markov error of that time scale gives (nav.measurements.gm_white_sigma: T >>
+        tau, its white equivalent 2 spread tau / 2; T << tau, a bias's, spread T)."""
+        P, e, r = self.P, EPS.start, self.model.RATE_ERROR.start
+        rate_var = (P[r, r] + P[r + 1, r + 1] + P[r + 2, r + 2]) / 3
+        if rate_var <= 0:
+            return spread * 0.0
+        tau = math.sqrt((P[e, e] + P[e + 1, e + 1]) / 2 / rate_var)
+        dt = self.cfg.epoch_s
+        white = measurements.gm_white_sigma(1.0, max(tau / 2, dt), dt, self.gps.fix_interval_s)
+        return spread * (white ** 2 * dt)
+
+    def _error_model(self, f_n, C_nb):
+        """(F, G) for the block just propagated (its mean f_n, its end attitude C_nb): in
+        flight about the INS's; parked about the
+        truth's fixed point, the parked specific force (nav.control.parked_specific_force) and
+        the levelled attitude. About a fixed point the tilt-bias split stays exactly
+        unobservable; about the estimate its corrections' second-order changes of the
+        Jacobians had the velocity updates take it for observable (a tilt 2-10x too
+        confident after 60 s; paper-grade accelerometers)."""
+        ins = self.ins
+        if self._level_C_nb is None:
+            return self.model.error_model(ins, f_n, C_nb)
+        return self.model.error_model(ins, parked_specific_force(ins.lat, ins.h),
+                                      self._level_C_nb)
+
+    def _leave_alignment(self, C_nb):
+        """The first epoch flying. Parked, the velocity updates took the whole second-order
+        part of the specific force (nav.errormodel.second_order_terms: the products of the
+        levelled tilt's and the biases' errors) into the bias estimates, as the specific
+        force it looks like: their estimates give back its mean, which the propagation adds
+        from now on, and are as much less certain as its spread (~0.4 mg at 20 mg of bias;
+        taken as known, the take-off's acceleration put it into the pitch and the x bias,
+        3x too confident). And the error model, from now on linearised about the INS's own
+        attitude, takes the tilt error with it: the levelled attitude's heading, which the
+        corrections since turned (the Earth rate's, with gyros that see it), turns it by the
+        reset's Jacobian of that turn (turn_tilt)."""
+        C0, ins = self._level_C_nb, self.ins
+        f_parked = parked_specific_force(ins.lat, ins.h)
+        F = self.model.error_model(ins, f_parked, C0)[0]
+        mean, spread = second_order_terms(self.P, F, f_parked)
+        looks = specific_force_outputs(self.imu, C0.T)         # outputs per unit f in n
+        ins.b += looks @ mean
+        b = self._bias_idx
+        self.P[np.ix_(b, b)] += looks @ spread @ looks.T
+        turn_tilt(self.P, math.remainder(math.atan2(C_nb[1, 0], C_nb[0, 0])
+                                         - math.atan2(C0[1, 0], C0[0, 0]), 2 * math.pi))
+        self._level_C_nb = None
 
     def _update_lateral(self, x, ins, C_nb):
         """The lateral-velocity aiding, if its rule takes it (nav.control.LateralAiding)."""
         m = self.lateral.measurement(ins.v_n, C_nb, self.P, self.n)
-        if m is not None and self.lateral.gate(kalman.innovation(x, self.P, *m)[2]):
-            x, self.P = kalman.update(x, self.P, *m)
+        if m is not None:
+            x, self.P, taken = kalman.gated_update(x, self.P, *m, self.lateral.gate_nis)
+            self.lateral.gated(taken)
         return x
 
     def _update_gps(self, x, fix):
@@ -232,7 +303,7 @@ class AidedIns:
             # the sensor estimates as corrected by this fix (the epoch's feedback removes x)
             i = self._sensor_idx
             self._sensor_accepted = (self.ins.b - x[self._bias_idx], self.scale - x[self.SCALE],
-                                     self._A_prev, self.P[np.ix_(i, i)])
+                                     self._A_prev, self.P[i, i])
         elif realign_from is not None:
             x = self._realign(x, realign_from, fix)
         self.gps.record(self.ins.t, fix, nu, S, nis, accepted)
@@ -244,7 +315,7 @@ class AidedIns:
         dsr dA), or the current ones if no fix was ever accepted."""
         i = self._sensor_idx
         if self._sensor_accepted is None:
-            return self.ins.b.copy(), self.scale.copy(), self.P[np.ix_(i, i)]
+            return self.ins.b.copy(), self.scale.copy(), self.P[i, i]
         bias, scale, A_then, P = self._sensor_accepted
         dA = self._A_prev - A_then
         m = len(dA)
@@ -262,9 +333,13 @@ class AidedIns:
         and scale-factor estimates and their uncertainty go back to those of the last
         accepted fix: while the attitude was lost, the pseudo-measurements pushed its
         errors into the biases (a J1 combination a few mg off runs the rate away within a
-        second of re-aligning). Returns the zero error state, or x if nav.realign.check
-        refuses the result (counted)."""
-        cfg, ins, model = self.cfg, self.ins, self.model
+        second of re-aligning). A late pair's solution is carried to now: the position
+        along the velocity, the attitude along the GPS turn rate, the covariance by the
+        model over the latency. Returns the zero error state, or x if the result is
+        refused (counted): by nav.realign.check, or when its own attitude sigma would be
+        beyond the linear range (fixes too close for their acceleration's noise, or too
+        old for the rate's: with 6 s of latency the GF-INS cannot hold what it rebuilds)."""
+        cfg, ins = self.cfg, self.ins
         bias, scale, sensor_P = self._sensor_states_to_keep()
         # the mean body specific force over the fixes' interval, with the biases kept;
         # without the GF array's centripetal term, which needs the rate being re-aligned
@@ -277,40 +352,85 @@ class AidedIns:
         if why is not None:
             self.gps.realign_refused(ins.t, why)
             return x
-        lat, lon, h = float(fix['lat_rad']), float(fix['lon_rad']), float(fix['h_m'])
-        omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, v_n)
-        # the fix is dt_fix old (latency): its position carried to now along its velocity,
-        # eq. (5) in geodetic coordinates
-        dt_fix = ins.t - float(fix['t_s'])
-        R_N, R_M = earth.radii(lat)
-        lat_now = lat + v_n[0] * dt_fix / (R_M + h)
-        lon_now = lon + v_n[1] * dt_fix / ((R_N + h) * np.cos(lat))
-        self.scale = scale
-        ins.set_state(NavState(ins.t, lat_now, lon_now, h - v_n[2] * dt_fix, v_n,
-                               quat_from_mat(C_nb), C_nb.T @ (omega_in + omega_nb_n), bias))
-        self.P = covariance(self.n, (
-            *nav_sigmas([fix['sigma_lat_rad'], fix['sigma_lon_rad'], fix['sigma_h_m']],
-                        fix['sigma_v_mps'], 0.0, 0.0), *model.realign_sigmas))
-        i = self._sensor_idx
-        self.P[np.ix_(i, i)] = sensor_P
-        # TRIAD's attitude: about f_n as uncertain as the configured heading; across it, the
-        # GPS acceleration's noise over the pair (sqrt 2 sigma_v / dt per axis) over |f_n|,
-        # and the kept biases' error, tied to them
-        u = f_n / np.linalg.norm(f_n)
-        sigma_a = np.sqrt(2) * float(fix['sigma_v_mps']) / float(fix['t_s'] - prev['t_s'])
-        self.P[EPS, EPS] = (cfg.realign_sigma_heading_rad ** 2 * np.outer(u, u)
-                            + (sigma_a / np.linalg.norm(f_n)) ** 2 * (np.eye(3) - np.outer(u, u)))
-        tie_tilt_to_biases(self.P, model, C_nb, f_b, float(fix['t_s'] - prev['t_s']))
+        kept = ins.x.copy(), ins.b.copy()
+        P = self._realigned_covariance(C_nb, f_n, fix, prev, sensor_P)
+        dt_fix = ins.t - float(fix['t_s'])        # the fix's latency
+        self._set_realigned_state(fix, C_nb, omega_nb_n, v_n, bias, dt_fix)
+        P = self._carry(P, f_n, round(dt_fix / cfg.epoch_s))
+        sigma = np.sqrt(np.trace(P[EPS, EPS]))
+        if sigma > cfg.linear_range_rad:
+            ins.x[:], ins.b = kept
+            self.gps.realign_refused(
+                ins.t, f"its attitude {dt_fix:.1f} s after the fixes would be "
+                       f"{np.degrees(sigma):.0f} deg uncertain, beyond the linear range")
+            return x
+        self.scale, self.P = scale, P
         self.gps.realigned(ins.t)
         self.history.restart(ins)
         return np.zeros(self.n)
 
+    def _realigned_covariance(self, C_nb, f_n, fix, prev, sensor_P):
+        """P of a re-alignment at the pair's time: position and velocity from the fix, the
+        model's own re-alignment sigmas, the kept sensor states, and TRIAD's attitude: about
+        f_n as uncertain as the configured heading; across it, the GPS acceleration's noise
+        over the pair (sqrt 2 sigma_v / dt per axis) over |f_n|, and the kept biases' error,
+        tied to them."""
+        cfg, model = self.cfg, self.model
+        P = covariance(self.n, (
+            *nav_sigmas([fix['sigma_lat_rad'], fix['sigma_lon_rad'], fix['sigma_h_m']],
+                        fix['sigma_v_mps'], 0.0, 0.0), *model.realign_sigmas))
+        i = self._sensor_idx
+        P[i, i] = sensor_P
+        u = f_n / np.linalg.norm(f_n)
+        dt = float(fix['t_s'] - prev['t_s'])
+        sigma_a = np.sqrt(2) * float(fix['sigma_v_mps']) / dt
+        P[EPS, EPS] = (cfg.realign_sigma_heading_rad ** 2 * np.outer(u, u)
+                       + (sigma_a / np.linalg.norm(f_n)) ** 2 * (np.eye(3) - np.outer(u, u)))
+        tie_tilt_to_biases(P, model, C_nb, f_n, dt)
+        return P
+
+    def _set_realigned_state(self, fix, C_nb, omega_nb_n, v_n, bias, dt_fix):
+        """The INS at the re-aligned solution, carried from the fix's time dt_fix to now:
+        the position along the fix's velocity (eq. (5) in geodetic coordinates), the
+        attitude along the GPS turn rate omega_nb_n."""
+        ins = self.ins
+        lat, lon, h = float(fix['lat_rad']), float(fix['lon_rad']), float(fix['h_m'])
+        omega_in = earth.omega_ie_n(lat) + earth.omega_en_n(lat, h, v_n)
+        R_N, R_M = earth.radii(lat)
+        lat_now = lat + v_n[0] * dt_fix / (R_M + h)
+        lon_now = lon + v_n[1] * dt_fix / ((R_N + h) * np.cos(lat))
+        C_nb = mat_from_quat(quat_from_rotvec(omega_nb_n * dt_fix)) @ C_nb
+        ins.set_state(NavState(ins.t, lat_now, lon_now, h - v_n[2] * dt_fix, v_n,
+                               quat_from_mat(C_nb), C_nb.T @ (omega_in + omega_nb_n), bias))
+
+    def _carry(self, P, f_n, epochs):
+        """P carried over `epochs` epochs by the model at the INS's state (a late
+        re-alignment's, from its fixes' time to now)."""
+        if epochs <= 0:
+            return P
+        F, G = self.model.error_model(self.ins, f_n, self.ins.C_nb)
+        for _ in range(epochs):
+            P = kalman.propagate(P, F, G, self.model.Q, self.cfg.epoch_s, self._bias_idx,
+                                 np.zeros(self.imu.size))[0]
+        return P
+
     def _feedback(self, x):
         """Closed loop (Fig. 2): remove the estimated errors from the INS and the scale
-        factors; x resets to 0."""
+        factors; x resets to 0, and P takes the reset's Jacobian: the tilt error turns with
+        the heading correction (nav.errormodel.turn_tilt)."""
         self.history.fed_back(x)
         self.ins.correct(x[:self.n_model])
-        self.scale -= x[self.SCALE]
+        reset(self.P, self.scale, x, self.n_model, self._level_C_nb is None)
+
+
+def specific_force_outputs(imu, f_b):
+    """The outputs (m, k) an IMU at rest shows for the specific forces f_b (3, k) in b (the
+    columns): an accelerometer array's n_j . f, the reference IMU's [0, f]. Linear in f_b:
+    also the lumped biases that look like a specific-force error."""
+    f_b = np.asarray(f_b, float)
+    if isinstance(imu, GyroImu):
+        return imu.measure(np.zeros_like(f_b.T), f_b.T).T
+    return imu.measure(f_b.T, np.zeros_like(f_b.T), np.zeros_like(f_b.T)).T
 
 
 def with_scale_factors(P0, scale_factor_sigma):
@@ -337,7 +457,7 @@ def ground_start(model, t0, first_fix, block, heading_rad):
     the mean specific force of the first block, heading as configured (the runway
     heading a pilot enters), rate = Earth rate, biases zero with the model's start sigmas.
     Levelling makes the tilt error the biases' horizontal specific force over g (and the
-    block mean's white noise's): tie_tilt_to_biases.
+    block mean's white noise's): tie_tilt_to_biases, about the parked specific force.
     """
     cfg = model.cfg
     f_b = model.imu.specific_force(np.asarray(block, float).mean(0))
@@ -351,22 +471,24 @@ def ground_start(model, t0, first_fix, block, heading_rad):
     sig_r = [first_fix['sigma_lat_rad'], first_fix['sigma_lon_rad'], first_fix['sigma_h_m']]
     P0 = covariance(model.n, (*nav_sigmas(sig_r, cfg.sigma_velocity_mps, 0.0,
                                           cfg.sigma_heading_rad), *model.start_sigmas))
-    tie_tilt_to_biases(P0, model, C_nb, f_b, cfg.epoch_s)
+    tie_tilt_to_biases(P0, model, C_nb, parked_specific_force(lat, state.h), cfg.epoch_s)
     return state, P0
 
 
-def tie_tilt_to_biases(P, model, C_nb, f_b, mean_s):
-    """Add to P (in place) the attitude error that aligning the measured specific force
-    f_b, a mean over mean_s seconds, with its direction in n, f_n = C_nb f_b (levelling, a
-    re-alignment's TRIAD), makes of the bias errors db (b_hat - b) and of the outputs' white
-    noise: with w = -C_nb f_b(db) their specific-force error in n, the error about the axes
-    across f_n is what cancels w there, eps = f_n x w / |f_n|^2 (level: eps_N = w_E / g,
-    eps_E = -w_N / g); the mean's white noise, of two-sided PSD q per output, adds
-    f_b(q / mean_s) in n the same way. Tied to the biases, the tilt is as uncertain as they
-    are and the velocity cannot tell them apart (it sees w - eps x f_n); independent, the
-    first velocity residuals would "learn" it from the noise."""
+def tie_tilt_to_biases(P, model, C_nb, f_n, mean_s):
+    """Add to P (in place) the attitude error that aligning a measured specific force, a mean
+    over mean_s seconds, with the true one f_n (in n) makes of the bias errors db (b_hat - b)
+    and of the outputs' white noise: C_nb the attitude the alignment made (levelling, a
+    re-alignment's TRIAD), f_n the true specific force it is linearised about (parked, the
+    gravity's reaction; in flight, the GPS one). With w = -C_nb f_b(db) the biases'
+    specific-force error in n, the error about the axes across f_n is what cancels w there,
+    eps = f_n x w / |f_n|^2 (level: eps_N = w_E / g, eps_E = -w_N / g); the mean's white
+    noise, of two-sided PSD q per output, adds f_b(q / mean_s) in n the same way. Tied to the
+    biases, the tilt is as uncertain as they are and the velocity cannot tell them apart (it
+    sees w - eps x f_n); independent, the first velocity residuals would "learn" it from the
+    noise."""
     m = model.imu.size
-    f_n = C_nb @ f_b
+    f_n = np.asarray(f_n, float)
     S = C_nb @ model.imu.specific_force(np.eye(m)).T      # outputs -> specific force in n
     across = skew(f_n) / (f_n @ f_n)
     L = across @ -S

@@ -73,8 +73,9 @@ class GyroModel:
         return ins.omega_mean, self._H_omega, self._zero_rate_sigma
 
     def record_variances(self, P):
-        """The variances of a nav_dtype(6) record's 1-sigma fields (its layout is the
-        GF-INS's error state's: DW the rate, DB the biases)."""
+        """The variances of a nav_dtype(6) record's 1-sigma fields, from the engine's P (its
+        first states the model's; the record's layout is the GF-INS's error state's: DW the
+        rate, DB the biases)."""
         d = np.diag(P)
         var = np.empty(n_states(self.imu.size))
         var[NAV] = d[NAV]

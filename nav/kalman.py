@@ -5,8 +5,9 @@ Letters: F (continuous system), G (noise input), Q (noise spectral density), Phi
 (their discrete equivalents over dt), H, R (measurement), P (covariance), K (gain),
 nu (innovation), S (its covariance).
 
-discretise, predict and update run every filter epoch and are compiled with numba: at
-tens of states numpy's per-call overhead, not arithmetic, was their cost.
+discretise, predict, update (through propagate, with embed; gated_update) run every
+filter epoch and are compiled
+with numba: at tens of states numpy's per-call overhead, not arithmetic, was their cost.
 """
 import numpy as np
 from numba import njit
@@ -52,6 +53,87 @@ def predict(P, Phi, Qd):
                 s += Phi[i, k] * X[j, k]
             P_new[i, j] = P_new[j, i] = s + Qd[i, j]
     return P_new
+
+
+@njit(cache=True)
+def embed(Phi_model, Qd_model, coupled, gain, n):
+    """(Phi, Qd) over n states: a model's first (Phi_model, Qd_model over its k states),
+    then n - k constants, the j-th of which steps model state coupled[j] by gain[j] times
+    itself at the step's start: Phi (I + E), E[coupled[j], k + j] = gain[j], so column
+    k + j of Phi is gain[j] times Phi_model's column coupled[j], and 1 on the diagonal."""
+    k = Phi_model.shape[0]
+    Phi = np.zeros((n, n))
+    Qd = np.zeros((n, n))
+    for i in range(k):
+        for j in range(k):
+            Phi[i, j] = Phi_model[i, j]
+            Qd[i, j] = Qd_model[i, j]
+        for j in range(n - k):
+            Phi[i, k + j] = Phi_model[i, coupled[j]] * gain[j]
+    for j in range(k, n):
+        Phi[j, j] = 1.0
+    return Phi, Qd
+
+
+@njit(cache=True)
+def propagate(P, F, G, Q, dt, coupled, gain):
+    """(P after dt, its Phi): discretise F, G, Q over dt for P's first k states (F's), the
+    n - k after them constants as embed appends them (coupled, gain), and predict, by
+    blocks: with Phi = [[A, A E], [0, I]] (E[coupled[j], j] = gain[j]),
+        P'_mm = A (P_mm + E P_sm + P_ms E^T + E P_ss E^T) A^T + Qd,
+        P'_ms = A (P_ms + E P_ss),  P'_ss = P_ss,
+    the cost of the k-state prediction plus A times a k x (n - k) block, not an n-state one
+    ((24 / 18)^3 = 2.4x its arithmetic). One compiled call for an epoch's propagation."""
+    A, Qd = discretise(F, G, Q, dt)
+    k, n = A.shape[0], P.shape[0]
+    M = P[:k, :k].copy()
+    N = P[:k, k:].copy()
+    for j in range(n - k):
+        c, g = coupled[j], gain[j]
+        if g == 0.0:
+            continue
+        for a in range(k):
+            M[c, a] += g * P[k + j, a]
+            M[a, c] += g * P[a, k + j]
+        for i in range(n - k):
+            gi = gain[i]
+            if gi != 0.0:
+                M[c, coupled[i]] += g * gi * P[k + j, k + i]
+            N[c, i] += g * P[k + j, k + i]
+    out = np.empty((n, n))
+    out[:k, :k] = predict(M, A, Qd)
+    AN = matmul(A, N)
+    out[:k, k:] = AN
+    out[k:, :k] = AN.T
+    out[k:, k:] = P[k:, k:]
+    Phi = embed(A, Qd, coupled, gain, n)[0]
+    return out, Phi
+
+
+@njit(cache=True)
+def gated_update(x, P, z, H, R, gate):
+    """(x, P, taken) after a one-row measurement (z, H, R) if its NIS is at most gate (the
+    Joseph update), else (x, P, False) unchanged."""
+    if row_nis(x, P, z, H, R) > gate:
+        return x, P, False
+    x, P = update(x, P, z, H, R)
+    return x, P, True
+
+
+@njit(cache=True)
+def row_nis(x, P, z, H, R):
+    """The NIS of a one-row measurement (z, H, R): nu^2 / (h P h^T + r), nu = z - h x."""
+    h = H[0]
+    n = len(x)
+    nu = z[0]
+    S = R[0, 0]
+    for a in range(n):
+        if h[a] != 0.0:
+            nu -= h[a] * x[a]
+            for b in range(n):
+                if h[b] != 0.0:
+                    S += h[a] * P[a, b] * h[b]
+    return nu * nu / S
 
 
 def innovation(x, P, z, H, R):

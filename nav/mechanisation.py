@@ -72,9 +72,14 @@ class _Solution:
     def C_nb(self):
         return mat_from_quat(self.x[QUAT])
 
-    def accelerate(self, dv_n):
-        """Add dv_n (m/s, n) to the velocity: what the filter's model adds to the block."""
-        self.x[VEL] += dv_n
+    def accelerate(self, a_n, dt):
+        """Add a_n dt (a_n in m/s^2, n) to the velocity: what the filter's model adds to
+        the block."""
+        x, v = self.x, VEL.start
+        # element by element: on 3-vectors numpy's slicing costs more than the sums
+        x[v] += a_n[0] * dt
+        x[v + 1] += a_n[1] * dt
+        x[v + 2] += a_n[2] * dt
 
 
 class Strapdown(_Solution):
@@ -139,13 +144,18 @@ class GyroStrapdown(_Solution):
 
 @njit(cache=True)
 def _correct_nav(x, dr, dv, eps):
-    """The navigation part of a correction, in place on the kernels' state vector x."""
+    """The navigation part of a correction, in place on the kernels' state vector x: the
+    attitude error as the nav package defines it (the tilt, then the heading about D),
+    q_nb <- q(eps_D e_D) * q(eps_N, eps_E, 0) * q_nb, normalised."""
     x[POS] -= dr
     x[VEL] -= dv
-    # q_nb <- q(eps) * q_nb, normalised
-    pw, px, py, pz = jit.quat_from_rotvec_components(eps[0], eps[1], eps[2])
     q = x[QUAT]
+    pw, px, py, pz = jit.quat_from_rotvec_components(eps[0], eps[1], 0.0)
     q[0], q[1], q[2], q[3] = jit.quat_mul_components(pw, px, py, pz, q[0], q[1], q[2], q[3])
+    # q(eps_D e_D) * q: its components written out (a rotation about the third axis)
+    c, s = math.cos(0.5 * eps[2]), math.sin(0.5 * eps[2])
+    q[0], q[1], q[2], q[3] = (c * q[0] - s * q[3], c * q[1] - s * q[2], c * q[2] + s * q[1],
+                              c * q[3] + s * q[0])
     q /= math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
 
 

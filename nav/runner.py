@@ -16,7 +16,7 @@ import numpy as np
 from .accel_array import cube
 from .config import HISTORY_EPOCHS, load_config, whole_ratio
 from .earth import gravity_down
-from .filter import AidedIns, GfModel, ground_start
+from .filter import AidedIns, GfModel, ground_start, specific_force_outputs
 from .gyro_imu import GyroImu
 from .gyro_ins import GyroModel
 from .sensor_spec import gyro_grade
@@ -125,7 +125,7 @@ def warm_up(cfg=None, imu=None, imu_rate_hz=100.0, epochs=3):
     P0 = covariance(model.n, (*nav_sigmas([1e-6, 1e-6, 10.0], 0.1, 1e-3, 1e-2),
                               *model.start_sigmas))
     f = AidedIns(model, state, P0, imu_rate_hz, align=False)
-    A = _parked_outputs(imu, np.array([0.0, 0.0, -g]))
+    A = specific_force_outputs(imu, np.array([0.0, 0.0, -g]))
     n = epochs * whole_ratio(cfg.epoch_s, 1 / imu_rate_hz)
     fix = {'t_s': n / imu_rate_hz, 't_avail_s': n / imu_rate_hz, 'lat_rad': lat, 'lon_rad': 0.0,
            'h_m': h, 'v_n': np.zeros(3), 'sigma_lat_rad': 1e-6, 'sigma_lon_rad': 1e-6,
@@ -143,9 +143,3 @@ def warm_up_ins(ins, gyro_grade_name='consumer'):
     else:
         warm_up()
 
-
-def _parked_outputs(imu, f_b):
-    """Ideal outputs of a parked IMU (no rotation) with specific force f_b."""
-    if isinstance(imu, GyroImu):
-        return imu.measure(np.zeros(3), f_b)
-    return imu.measure(f_b, np.zeros(3), np.zeros(3))

@@ -328,6 +328,13 @@ def test_gps_rates_and_latencies_the_loader_accepts_run_through_the_filter(tmp_p
     if latency_s == 0:
         # and well: the mean NIS stays under the filter's own divergence rule (3 x 6 dof)
         assert not res.summary['diverged'] and res.summary['nis_mean'] < 18, res.summary
+    else:
+        # 6.3 s without a fix from the air start: the paper-grade GF-INS's attitude is
+        # beyond its linear range by then (~0.016 t^1.5 / sqrt 3 rad per axis, 8 deg), so
+        # its fixes are refused, not fused, and a re-alignment from fixes 6.3 s old would
+        # be as uncertain once carried to now: refused too (counted), none made (one made
+        # would make the fixes measured before it stale, not applied)
+        assert res.summary['realignments'] == 0 and res.summary['realigns_refused'] > 0
 
 
 def test_a_file_that_is_not_utf8_text_is_refused_naming_it(tmp_path):

@@ -80,7 +80,7 @@ def check_seeds(seeds, band=(0.55, 0.80), profile=None):
             # the vertical velocity's GPS-aided sigma (~0.02 m/s) is below the spread of
             # the tilt error's second-order specific force, g (|eps_h|^2 - tr P_h) / 2
             # (std ~ g sigma_tilt^2 / sqrt 2 ~ 5 mm/s^2 at 1.5 deg), whose mean the filter
-            # takes (nav.errormodel.attitude_rectification) and whose spread no linear
+            # takes (nav.errormodel.second_order_terms) and whose spread no linear
             # state carries: measured 0.45-0.47 within 1 sigma (0.32 without the mean term)
             lo[2] = 0.40
         assert np.all((mean >= lo) & (mean <= hi)), (k, mean)

@@ -3,10 +3,11 @@
 Its F against a finite-difference linearisation of an independent continuous-time
 mechanisation written here; G against F; the zero-rate pseudo-measurement's H for its
 rate estimate; ideal-sensor closure on a JSBSim flight (the issue's 0.5 m / 0.01 m/s /
-0.01 deg after 60 s); a parked alignment with ideal sensors; consistency on the default
-profile (consumer gyros, the paper-grade accelerometers of the run), `make test` on
-FAST_SEEDS, the slow-marked test on all 20; the 30 s GPS outage inside turns, which it
-coasts and the GF-INS does not; and the offline API (pipeline.navigate(ins='gyro')).
+0.01 deg after 60 s); a parked alignment with ideal sensors, and one that cannot learn the
+tilt it cannot see; consistency on the default profile (consumer gyros, the paper-grade
+accelerometers of the run), `make test` on FAST_SEEDS, the slow-marked test on all 20; the
+30 s GPS outage inside turns, which it coasts and the GF-INS does not; and the offline API
+(pipeline.navigate(ins='gyro')).
 """
 import numpy as np
 import pytest
@@ -191,7 +192,7 @@ def parked(seconds, spec):
 
 def test_parked_ideal_sensors_stay_at_numerical_level():
     # through the alignment (past it, the second-order means of an uncertain attitude move
-    # the estimate by O(sigma^2), as they should: nav.errormodel.attitude_rectification)
+    # the estimate by O(sigma^2), as they should: nav.errormodel.second_order_terms)
     cfg = load_config(grade_name="ideal", alignment_s=60.0, gyro=gyro_grade("ideal"))
     rows, _, _, fix = parked(59.0, gyro_grade("ideal"))
     state, P0 = ground_start(GyroModel(cfg, RATE), 0.0, fix, rows[:10], 0.0)
@@ -327,3 +328,34 @@ def test_the_offline_api_runs_either_ins_from_one_sensor_run(short_profile):
     with pytest.raises(ValueError, match="unknown INS"):
         pipeline.navigate(run, cfg, ins='laser')
 
+
+
+def test_the_parked_alignment_does_not_learn_the_tilt_it_cannot_see():
+    """Parked, the tilt and the horizontal accelerometer biases are inseparable: levelling
+    makes the tilt their specific force over g, and the velocity updates see only their
+    sum. 20 seeds of tactical gyros (whose heading the Earth rate corrects while parked) and
+    paper-grade accelerometers (20 mg), 60 s of alignment at 45 deg N heading east: the
+    tilt error over its sigma has rms 1 for a consistent filter, and its 40 samples' (2
+    axes) mean square is chi^2(40) / 40, inside [0.56, 1.55] at 95 % (rms [0.75, 1.25]).
+    Linearised about the estimate, the filter took its own corrections for information on
+    the split: rms 2.2 (1.2 and 2.9 per axis), sigma ~0.5 deg after 60 s; measured now 0.84,
+    the sigma the levelling's, 1.1 deg."""
+    spec, accel = gyro_grade("tactical"), grade("paper")
+    cfg = load_config(alignment_s=60.0, gyro=spec)
+    lat, h, n = np.radians(45.0), 100.0, int(60 * RATE)
+    C = mat_from_euler(0.0, 0.0, np.pi / 2)
+    rows = GyroImu.measure(np.tile(C.T @ earth.omega_ie_n(lat), (n, 1)),
+                           np.tile(C.T @ [0.0, 0.0, -earth.gravity_down(lat, h)], (n, 1)))
+    fix = parked(1.0, spec)[3]
+    z = []
+    for seed in range(20):
+        model = GyroImuModel(spec, accel, RATE, n, np.random.default_rng(seed))
+        out = np.hstack([model.gyro.apply(rows[:, :3]), model.accel.apply(rows[:, 3:])])
+        state, P0 = ground_start(GyroModel(cfg, RATE), 0.0, fix, out[:10], np.pi / 2)
+        ins = GyroIns(cfg, state, P0, RATE)
+        ins.add_imu(out)
+        E = np.eye(3) - ins.ins.C_nb @ C.T          # [eps x] to first order
+        eps = np.array([E[2, 1], E[0, 2]])
+        z.append(eps / np.sqrt(np.diag(ins.P)[EPS][:2]))
+    rms = np.sqrt(np.mean(np.square(z)))
+    assert 0.75 < rms < 1.25, (rms, np.sqrt(np.mean(np.square(z), 0)))

@@ -43,6 +43,34 @@ def test_compiled_products_match_numpy():
     assert np.allclose(P1, Phi @ P @ Phi.T + Qd, rtol=1e-12, atol=1e-12)
 
 
+def test_propagation_by_blocks_equals_the_dense_one():
+    # 18 model states and 6 constants stepping states 12-17 by their gains (one zero, as at
+    # the first epoch): the blockwise prediction is the dense Phi P Phi^T + Qd of embed's
+    # Phi, to round-off (|P| ~ 24, products of ~50 terms)
+    rng = np.random.default_rng(1)
+    k, n = 18, 24
+    F = rng.normal(size=(k, k)) * 0.3
+    G, Q = rng.normal(size=(k, 12)), np.diag(rng.uniform(size=12))
+    L = rng.normal(size=(n, n))
+    P = L @ L.T
+    coupled, gain = np.arange(12, 18), rng.normal(size=6)
+    gain[2] = 0.0
+    P1, Phi = kalman.propagate(P, F, G, Q, 0.1, coupled, gain)
+    Phi_dense, Qd = kalman.embed(*kalman.discretise(F, G, Q, 0.1), coupled, gain, n)
+    assert np.array_equal(Phi, Phi_dense)
+    assert np.allclose(P1, Phi_dense @ P @ Phi_dense.T + Qd, rtol=0, atol=1e-12)
+    assert np.array_equal(P1, P1.T)
+    # the gated update: taken within the gate, refused (unchanged) beyond it
+    H, R = np.zeros((1, n)), np.array([[0.5]])
+    H[0, 3] = 1.0
+    z = np.array([1.0])
+    nis = z[0] ** 2 / (P1[3, 3] + 0.5)
+    x, _, taken = kalman.gated_update(np.zeros(n), P1, z, H, R, 1.01 * nis)
+    assert taken and x[3] != 0.0
+    x, P2, taken = kalman.gated_update(np.zeros(n), P1, z, H, R, 0.99 * nis)
+    assert not taken and not x.any() and P2 is P1
+
+
 def test_update_refuses_correlated_noise():
     # rows are applied one at a time, which is only the batch update for independent rows
     R = np.array([[1.0, 0.5], [0.5, 1.0]])

@@ -10,9 +10,10 @@ from bench.sensors import gauss_markov
 from nav import measurements, realign
 from nav.accel_array import cube
 from nav.config import load_config
-from nav.control import AttitudeCheck, gm_white_sigma
-from nav.errormodel import attitude_rectification
+from nav.control import AttitudeCheck
+from nav.errormodel import second_order_terms
 from nav.filter import GfIns
+from nav.measurements import gm_white_sigma
 from nav.rotation import mat_from_euler, mat_from_quat, quat_from_mat, quat_from_rotvec
 from nav.sensor_spec import bias_walk_psd
 from nav.states import EPS, NavState, initial_covariance
@@ -25,9 +26,20 @@ def random_covariance(rng, n, scales):
     return np.diag(scales) @ corr @ np.diag(scales)
 
 
-def test_the_specific_force_second_order_mean_matches_monte_carlo():
-    # the truth about a fixed estimate: C_nb = exp([eps x]) C_nb_hat, f_b = f_b_hat - df_b,
-    # errors drawn from P (2e5 draws: the mean's standard error ~0.3 % of the term)
+def true_rotations(eps):
+    """C_nb C_nb_hat^T of attitude errors eps (k, 3) as the nav package defines them: the
+    tilt (eps_N, eps_E, 0), then the heading eps_D about D."""
+    tilt = eps.copy()
+    tilt[:, 2] = 0.0
+    heading = np.zeros_like(eps)
+    heading[:, 2] = eps[:, 2]
+    return np.array([mat_from_quat(quat_from_rotvec(h)) @ mat_from_quat(quat_from_rotvec(t))
+                     for h, t in zip(heading, tilt)])
+
+
+def test_the_specific_force_second_order_terms_match_monte_carlo():
+    # the truth about a fixed estimate: C_nb = R(eps_D e_D) R(eps_t) C_nb_hat, f_b = f_b_hat
+    # - df_b, errors drawn from P (2e5 draws: the mean's standard error ~0.3 % of the term)
     rng = np.random.default_rng(3)
     C_hat = mat_from_euler(0.4, 0.1, 1.0)
     fb_hat = np.array([0.5, 0.2, -9.6])
@@ -38,11 +50,16 @@ def test_the_specific_force_second_order_mean_matches_monte_carlo():
     P = random_covariance(rng, n, np.r_[np.full(6, 0.1), np.full(3, 0.05), np.full(3, 0.3)])
     X = rng.multivariate_normal(np.zeros(n), P, 200_000)
     eps, dfb = X[:, 6:9], X[:, 9:12]
-    C = np.array([mat_from_quat(quat_from_rotvec(e)) for e in eps]) @ C_hat
+    C = true_rotations(eps) @ C_hat
     f_true = np.einsum('kij,kj->ki', C, fb_hat - dfb)
     second = f_true - fn_hat - (np.cross(eps, fn_hat) - dfb @ C_hat.T)
     se = second.std(0) / np.sqrt(len(second))
-    assert np.all(np.abs(second.mean(0) - attitude_rectification(P, F, fn_hat)) < 4 * se)
+    mean, cov = second_order_terms(P, F, fn_hat)
+    assert np.all(np.abs(second.mean(0) - mean) < 4 * se)
+    # the spread: a quadratic form's covariance, sampling error ~sqrt(2 / N) x ~3 (its
+    # kurtosis) ~1 % of the largest term, the third-order rest (|eps| ~0.05) ~1 %
+    # (measured 0.5 %)
+    assert np.allclose(cov, np.cov(second.T), rtol=0, atol=0.02 * np.abs(cov).max())
 
 
 def test_the_lateral_velocity_second_order_terms_match_monte_carlo():
@@ -52,11 +69,13 @@ def test_the_lateral_velocity_second_order_terms_match_monte_carlo():
     P = random_covariance(rng, 6, np.r_[np.full(3, 0.3), np.full(3, 0.03)])
     X = rng.multivariate_normal(np.zeros(6), P, 200_000)
     dv, eps = X[:, :3], X[:, 3:]
-    y_true = np.array([mat_from_quat(quat_from_rotvec(e)) @ C_hat[:, 1] for e in eps])
+    y_true = true_rotations(eps) @ C_hat[:, 1]
     z = C_hat[:, 1] @ v_hat - np.einsum('ki,ki->k', y_true, v_hat - dv)
     _, H, _ = measurements.lateral_velocity(v_hat, C_hat, 1.0, 9)
     rest = z - dv @ H[0, 3:6] - eps @ H[0, 6:9]
-    mean, var = measurements.lateral_velocity_second_order(v_hat, C_hat, P)
+    full = np.zeros((9, 9))                  # the velocity and attitude errors: states 3-8
+    full[3:, 3:] = P
+    mean, var = measurements.lateral_velocity_second_order(v_hat, C_hat, full)
     se = rest.std() / np.sqrt(len(rest))
     assert abs(rest.mean() - mean) < 4 * se
     # the variance of a quadratic form: its own sampling error, ~sqrt(2 / N) x 3 (kurtosis)
@@ -154,3 +173,32 @@ def test_a_reversed_heading_is_caught_within_the_fixes_of_the_rule():
     assert check.lost(mat_from_euler(0.0, 0.0, 0.0), P, fix) is None
     slow = {'v_n': np.array([5.0, 0.0, 0.0])}
     assert all(check.lost(C_reversed, P, slow) is None for _ in range(5))
+
+
+def test_a_heading_correction_turns_the_tilt_error_with_it():
+    """The nav package's attitude error: C_nb = R(psi e_D) R(eps_t) C_nb_hat. A feedback of
+    x (heading part x_D) leaves the heading error psi - x_D and the tilt error turned by
+    x_D about D: R(x) R(-eps_t) R(-x) = R(-R(x) eps_t), exactly. The INS's correction
+    applies it so (to round-off), and turn_tilt is that turn's Jacobian on P: G P G^T with
+    G the rotation of the tilt rows."""
+    from nav.errormodel import turn_tilt
+    from nav.mechanisation import GyroStrapdown
+
+    def R(v):
+        return mat_from_quat(quat_from_rotvec(np.asarray(v, float)))
+    C = mat_from_euler(0.2, -0.1, 0.8)                      # the truth
+    eps_t, psi, x = np.array([0.01, -0.02, 0.0]), 0.04, 0.03
+    C_hat = R(-eps_t) @ R([0.0, 0.0, -psi]) @ C
+    ins = GyroStrapdown(NavState(0.0, 0.7, 0.1, 100.0, np.zeros(3), quat_from_mat(C_hat),
+                                 np.zeros(3), np.zeros(6)))
+    dx = np.zeros(15)
+    dx[EPS] = 0.0, 0.0, x
+    ins.correct(dx)
+    turned = R([0.0, 0.0, x]) @ eps_t
+    assert np.allclose(R([0.0, 0.0, psi - x]) @ R(turned) @ ins.C_nb, C, rtol=0, atol=1e-15)
+    P = random_covariance(np.random.default_rng(2), 24, np.full(24, 0.1))
+    G = np.eye(24)
+    G[EPS, EPS] = R([0.0, 0.0, x])
+    expected = G @ P @ G.T
+    turn_tilt(P, x)
+    assert np.allclose(P, expected, rtol=0, atol=1e-15)
