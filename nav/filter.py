@@ -15,11 +15,13 @@ The engine appends to the model's error states one scale-factor error per IMU ou
 (SCALE): eq. (23) lumps dsr_j A_j into the bias, and a constant dsr_j moves it by dsr_j dA_j
 whenever the output changes, coherently over a turn's entry (a noise per epoch summed to a
 tenth of it over a 1 s roll-in). The velocity takes the second-order mean of its specific
-force (nav.errormodel.second_order_terms), and its spread as a noise.
+force (nav.errormodel.second_order_terms), and its spread as a noise. The feedback takes
+the reset's Jacobian (the tilt error turns with a heading correction). Parked, the error
+model is linearised about the truth's fixed point; leaving the alignment, about the INS.
 A model supplies what differs: `imu` (sample width, a row's specific force), `cfg`, `n`,
-`BIAS` (its bias states, one per IMU output), `strapdown`, `error_model` (F, G), `Q`,
-`scale_factor_sigma` (per output), `rate_measurement`, `RATE_ERROR` (its rate-error states),
-`record_variances` and its own states' sigmas at a start and a re-alignment. Outputs
+`BIAS` (its bias states, one per IMU output, its last), `strapdown`, `error_model` (F, G),
+`Q`, `scale_factor_sigma` (per output), `rate_measurement`, `RATE_ERROR` (its rate-error
+states), `record_variances` and its own states' sigmas at a start and a re-alignment. Outputs
 accumulate in `states` (nav_dtype records) and `innovations` (INNOVATION_DTYPE records).
 """
 import math
@@ -245,12 +247,11 @@ class AidedIns:
 
     def _error_model(self, f_n, C_nb):
         """(F, G) for the block just propagated (its mean f_n, its end attitude C_nb): in
-        flight about the INS's; parked about the
-        truth's fixed point, the parked specific force (nav.control.parked_specific_force) and
-        the levelled attitude. About a fixed point the tilt-bias split stays exactly
-        unobservable; about the estimate its corrections' second-order changes of the
-        Jacobians had the velocity updates take it for observable (a tilt 2-10x too
-        confident after 60 s; paper-grade accelerometers)."""
+        flight about the INS's; parked about the truth's fixed point, the parked specific
+        force (nav.control.parked_specific_force) and the levelled attitude. About a fixed
+        point the tilt-bias split stays exactly unobservable; about the estimate its
+        corrections' second-order changes of the Jacobians had the velocity updates take it
+        for observable (a tilt 2x too confident after 60 s; paper-grade accelerometers)."""
         ins = self.ins
         if self._level_C_nb is None:
             return self.model.error_model(ins, f_n, C_nb)

@@ -23,14 +23,13 @@ from gfbench.offline.runs import runlog_from_offline
 
 SEEDS = range(1, 21)
 
-# (profile, attitude ANEES share in band at least, the channels outside [0.9, 1.1] and
-# their bounds instead). Measured on 20 seeds: in band position 98-100 %, velocity 41-92 %,
-# attitude 62-87 %, omega 91-94 %; NIS per seed 5.81-6.41.
+# (profile, attitude ANEES share in band at least). Measured on 20 seeds: in band position
+# 98-100 %, velocity 90-92 %, attitude 62-82 %, omega 91-94 %; NIS per seed 5.79-6.17.
 PROFILES = {
-    # the default: attitude 86.7 % in band; vertical channel below
-    'c172x-takeoff-pattern': 0.85,
-    # the c310's and the climb-cruise-descent's heading legs are longer, their tilt
-    # sigma ~1.4 deg: 81-82 % measured
+    # the c172x's and the c310's: 80-82 % measured (87 % on the default before the
+    # second-order spread's velocity noise, with the velocity at 41 %): on the straight
+    # legs the attitude ANEES runs below the band (10 % of their samples), in turns inside
+    'c172x-takeoff-pattern': 0.75,
     'c310-racetrack': 0.75,
     'c172x-climb-cruise-descent': 0.75,
     # the f16's 0.9 rad/s rolls: 62 % measured (main: 19 %); its ANEES runs above the band
@@ -47,20 +46,24 @@ def test_twenty_seeds_are_consistent(name):
     assert doc['completed'] == 20 and doc['diverged'] == 0, doc['diverged_seeds']
     anees = {b: a['inside_band95'] for b, a in doc['anees'].items()}
     assert anees['position'] >= 0.95 and anees['omega'] >= 0.85, anees
+    # the issue's 85 % for the velocity: the second-order specific force's spread is in
+    # its model (41-43 % without, on the c172x and the c310)
+    assert anees['velocity'] >= 0.85, anees
     assert anees['attitude'] >= PROFILES[name], anees
     ratio = {k: c['ratio'] for k, c in doc['channels'].items()}
     # the horizontal velocity and the rate: consistent to the sampling spread
     for k in ('vn_mps', 've_mps', 'omega_x_radps', 'omega_y_radps', 'eps_n_deg', 'eps_e_deg'):
         assert 0.9 <= ratio[k] <= 1.1, (k, ratio[k])
-    # the vertical velocity: 1.0-1.27 measured; its GPS-aided sigma (~0.02 m/s) is below
-    # the spread of the tilt error's second-order specific force, g (|eps_h|^2 -
-    # tr P_h) / 2, whose mean the filter takes and no linear state carries (2.0 without it)
-    assert 0.9 <= ratio['vd_mps'] <= 1.35, ratio['vd_mps']
+    # the vertical velocity: 0.87-1.00 measured; its sigma carries the second-order
+    # specific force's spread as the white equivalent of its correlation time from P, which
+    # on the straight legs, where the tilt error lasts longer, is the pessimistic side
+    # (1.16-1.27 without)
+    assert 0.8 <= ratio['vd_mps'] <= 1.1, ratio['vd_mps']
     # the down position: 0.73-0.83 measured, pessimistic: GPS's 30 m height noise averaged
     # over the vertical velocity's coherence, which the filter takes for shorter than it is
     assert 0.65 <= ratio['down_m'] <= 1.1, ratio['down_m']
-    # heading and yaw rate: 0.80-1.10 and 0.90-0.96 measured (the sideslip's correlation
-    # modelled by one time constant where the c172x's has two)
+    # heading and yaw rate: 0.80-1.04 and 0.90-0.95 measured (the f16's 0.80: its 5 m/s
+    # sideslip, the reversals', holds the heading on its legs too)
     assert 0.75 <= ratio['eps_d_deg'] <= 1.15 and 0.85 <= ratio['omega_z_radps'] <= 1.1, ratio
     nis = [s['nis_mean'] for s in doc['seeds']]
     assert 5.5 <= min(nis) and max(nis) <= 6.5, nis
@@ -69,7 +72,7 @@ def test_twenty_seeds_are_consistent(name):
 @pytest.mark.slow
 def test_the_default_profile_is_not_less_accurate():
     # the issue's bounds on 20 seeds (main: 2.54 m, tilt 1.76 deg, heading 0.48 deg;
-    # measured now 2.53 m, 1.52 deg, 0.46 deg)
+    # measured now 2.53 m, 1.46 deg, 0.45 deg)
     doc = summary(run_ensemble(load_profile('c172x-takeoff-pattern'), SEEDS))
     ch = doc['channels']
     assert np.median([s['rms_horizontal_m'] for s in doc['seeds']]) <= 2.6
