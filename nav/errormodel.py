@@ -19,6 +19,7 @@ from numba import njit
 from . import earth, jit
 from .gyro_imu import ACCEL, GYRO, SIZE
 from .jit import matmul
+from .measurements import gm_white_sigma
 from .states import DB, DB_ROW, DBA, DBG, DR, DV, DW, EPS, GYRO_INS_STATES, NAV
 
 
@@ -127,11 +128,24 @@ def turn_tilt(P, angle):
 
 
 @njit(cache=True)
-def add_velocity_noise(P, Q_v):
-    """P's velocity block (in place) plus Q_v (3, 3)."""
+def add_second_order_noise(P, spread, rate, dt, T):
+    """P's velocity block (in place) plus the second-order part's spread (3, 3;
+    second_order_terms) as the noise of an epoch dt. That part is a quadratic form in the
+    errors, the tilt's mostly: its correlation is the square of the tilt error's, integral
+    time scale tau / 2, with tau the tilt's correlation time, 1 / w_n of the loop GPS holds
+    it in against the rate error (rate: the first of its three states), sigma_tilt /
+    sigma_rate from P. Over the fix interval T the velocity takes what a Gauss-Markov error
+    of that time scale gives (nav.measurements.gm_white_sigma: T >> tau, its white
+    equivalent 2 spread tau / 2; T << tau, a bias's, spread T)."""
+    e = EPS.start
+    rate_var = (P[rate, rate] + P[rate + 1, rate + 1] + P[rate + 2, rate + 2]) / 3
+    if rate_var <= 0.0:
+        return
+    tau = math.sqrt((P[e, e] + P[e + 1, e + 1]) / 2 / rate_var)
+    q = gm_white_sigma(1.0, max(tau / 2, dt), dt, T) ** 2 * dt
     for a in range(3):
         for b in range(3):
-            P[DV.start + a, DV.start + b] += Q_v[a, b]
+            P[DV.start + a, DV.start + b] += q * spread[a, b]
 
 
 @njit(cache=True)
@@ -171,54 +185,59 @@ def second_order_terms(P, F, f_n):
 
 @njit(cache=True)
 def _second_order_terms(P, F, f_n):
-    # compiled: it runs every epoch. Over u = (eps, the model's sensor states), P_u and the
-    # docstring's B_i, (3 + sensors) square
+    # compiled: it runs every epoch. The sensor states enter only through w = M s (M =
+    # F[DV, sensors]), so over u = (eps, w), 6 states of covariance P6 (P_eps, P_eps M^T,
+    # M P_s M^T), each component is u^T B_i u with the docstring's B_i
     e, k = EPS.start, F.shape[0]
-    d = 3 + k - NAV.stop
-    idx = np.empty(d, np.int64)
+    P6 = np.zeros((6, 6))
     for a in range(3):
-        idx[a] = e + a
-    for a in range(NAV.stop, k):
-        idx[3 + a - NAV.stop] = a
-    Pu = np.empty((d, d))
-    for a in range(d):
-        for b in range(d):
-            Pu[a, b] = P[idx[a], idx[b]]
-    T = -matmul(jit.skew(f_n), np.array(((0.0, -1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, 0.0))))
-    BP = np.empty((3, d, d))
+        for b in range(3):
+            P6[a, b] = P[e + a, e + b]
+    MP = np.zeros((3, k))                      # M P[sensors, sensors]
+    for a in range(3):
+        for s in range(NAV.stop, k):
+            m = F[DV.start + a, s]
+            if m != 0.0:
+                for t in range(NAV.stop, k):
+                    MP[a, t] += m * P[s, t]
+    for a in range(3):
+        for b in range(3):
+            pew = pww = 0.0
+            for s in range(NAV.stop, k):
+                pew += P[e + a, s] * F[DV.start + b, s]
+                pww += MP[a, s] * F[DV.start + b, s]
+            P6[a, 3 + b] = P6[3 + b, a] = pew
+            P6[3 + a, 3 + b] = pww
+    # (e_D x eps_t) = R eps, R = [[0, -1, 0], [1, 0, 0], [0, 0, 0]]; ((R eps) x f)_i =
+    # (T eps)_i, T = -[f x] R
+    T = np.array(((f_n[2], 0.0, 0.0), (0.0, f_n[2], 0.0), (-f_n[0], -f_n[1], 0.0)))
+    BP = np.empty((3, 6, 6))
     for i in range(3):
-        B = np.zeros((d, d))
+        B = np.zeros((6, 6))
         # [eps x]^2 f / 2: (eps (eps.f) - |eps|^2 f)_i / 2
         for a in range(3):
             B[i, a] += 0.25 * f_n[a]
             B[a, i] += 0.25 * f_n[a]
             B[a, a] -= 0.5 * f_n[i]
-        # psi (e_D x eps_t) x f / 2 = psi (T eps)_i / 2, (e_D x eps_t) = R eps, T = -[f x] R
-        for a in range(3):
+            # psi (e_D x eps_t) x f / 2 = psi (T eps)_i / 2
             B[2, a] += 0.25 * T[i, a]
             B[a, 2] += 0.25 * T[i, a]
-        # -(eps x w)_i = eps^T [e_i x] M s, M = F[DV, sensors]
-        j1, j2 = (i + 1) % 3, (i + 2) % 3        # [e_i x]: +1 at (j2, j1), -1 at (j1, j2)
-        for s in range(NAV.stop, k):
-            u = 3 + s - NAV.stop
-            v1 = 0.5 * F[DV.start + j1, s]
-            v2 = 0.5 * F[DV.start + j2, s]
-            B[j2, u] += v1
-            B[u, j2] += v1
-            B[j1, u] -= v2
-            B[u, j1] -= v2
-        BP[i] = matmul(B, Pu)
+        # -(eps x w)_i = eps^T [e_i x] w: +1 at (j2, j1), -1 at (j1, j2) of [e_i x]
+        j1, j2 = (i + 1) % 3, (i + 2) % 3
+        B[j2, 3 + j1] += 0.5
+        B[3 + j1, j2] += 0.5
+        B[j1, 3 + j2] -= 0.5
+        B[3 + j2, j1] -= 0.5
+        BP[i] = matmul(B, P6)
     mean = np.empty(3)
     cov = np.empty((3, 3))
     for i in range(3):
-        m = 0.0
-        for a in range(d):
-            m += BP[i, a, a]
-        mean[i] = m
+        mean[i] = BP[i, 0, 0] + BP[i, 1, 1] + BP[i, 2, 2] + BP[i, 3, 3] + BP[i, 4, 4] \
+            + BP[i, 5, 5]
         for j in range(i, 3):
             c = 0.0
-            for a in range(d):
-                for b in range(d):
+            for a in range(6):
+                for b in range(6):
                     c += BP[i, a, b] * BP[j, b, a]
             cov[i, j] = cov[j, i] = 2.0 * c
     return mean, cov

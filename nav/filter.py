@@ -44,7 +44,7 @@ from .control import (
     parked_specific_force,
 )
 from .errormodel import (
-    add_velocity_noise,
+    add_second_order_noise,
     noise_matrix,
     noise_psd,
     reset,
@@ -224,26 +224,10 @@ class AidedIns:
         # db += dsr dA, before the block propagates them: Phi (I + E), E[BIAS, SCALE] = dA
         self.P, Phi = kalman.propagate(self.P, F, G, model.Q, cfg.epoch_s, self._bias_idx, dA)
         if flying:
-            add_velocity_noise(self.P, self._second_order_noise(spread))
+            add_second_order_noise(self.P, spread, model.RATE_ERROR.start, cfg.epoch_s,
+                                   self.gps.fix_interval_s)
         self.history.remember(ins, Phi)
         return C_nb
-
-    def _second_order_noise(self, spread):
-        """The second-order part's spread (3, 3) as the velocity noise of an epoch. That
-        part is a quadratic form in the errors, the tilt's mostly: its correlation is the
-        square of the tilt error's, integral time scale tau / 2, with tau the tilt's
-        correlation time, 1 / w_n of the loop GPS holds it in against the rate error,
-        sigma_tilt / sigma_rate (from P). Over the fix interval T the velocity takes what a
-        Gauss-Markov error of that time scale gives (nav.measurements.gm_white_sigma: T >>
-        tau, its white equivalent 2 spread tau / 2; T << tau, a bias's, spread T)."""
-        P, e, r = self.P, EPS.start, self.model.RATE_ERROR.start
-        rate_var = (P[r, r] + P[r + 1, r + 1] + P[r + 2, r + 2]) / 3
-        if rate_var <= 0:
-            return spread * 0.0
-        tau = math.sqrt((P[e, e] + P[e + 1, e + 1]) / 2 / rate_var)
-        dt = self.cfg.epoch_s
-        white = measurements.gm_white_sigma(1.0, max(tau / 2, dt), dt, self.gps.fix_interval_s)
-        return spread * (white ** 2 * dt)
 
     def _error_model(self, f_n, C_nb):
         """(F, G) for the block just propagated (its mean f_n, its end attitude C_nb): in

@@ -74,15 +74,10 @@ def check_seeds(seeds, band=(0.55, 0.80), profile=None):
         assert att_rms[2] <= 1.5, (seed, att_rms)
     for k, frac in inside.items():
         mean = np.mean(frac, 0)
+        # the vertical velocity carries the tilt error's second-order specific force,
+        # its mean and its spread (nav.errormodel.second_order_terms): measured 0.77
+        # within 1 sigma over 20 seeds (0.45 with the mean only, 0.32 without either)
         lo, hi = (0.45, 0.90) if k == "pos" else band
-        lo = np.full(3, lo)
-        if k == "vel":
-            # the vertical velocity's GPS-aided sigma (~0.02 m/s) is below the spread of
-            # the tilt error's second-order specific force, g (|eps_h|^2 - tr P_h) / 2
-            # (std ~ g sigma_tilt^2 / sqrt 2 ~ 5 mm/s^2 at 1.5 deg), whose mean the filter
-            # takes (nav.errormodel.second_order_terms) and whose spread no linear
-            # state carries: measured 0.45-0.47 within 1 sigma (0.32 without the mean term)
-            lo[2] = 0.40
         assert np.all((mean >= lo) & (mean <= hi)), (k, mean)
 
 
