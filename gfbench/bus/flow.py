@@ -19,6 +19,7 @@ import zenoh
 
 from gfbench.bus.session import declare_publisher
 from gfbench.mavlink.wire import MAX_T_S, valid_json_time
+from gfbench.perf.budget import BUDGET
 
 DEFAULT_WINDOW = 2000           # IMU samples: 20 s of flight at 100 Hz
 ACK_EVERY = 250                 # a consumer acks at least this often (samples)
@@ -198,6 +199,13 @@ class Credits:
     def _wait_until(self, ok):
         if ok():
             return
+        t = time.monotonic()
+        try:
+            self._wait_locked(ok)
+        finally:
+            BUDGET.waited('credits', time.monotonic() - t)
+
+    def _wait_locked(self, ok):
         with self._cond:
             while not ok():
                 self._check_left()

@@ -17,12 +17,14 @@ import json
 import queue
 import re
 import socket
+import time
 from dataclasses import dataclass
 
 import zenoh
 
 from gfbench.cli.env import env, env_list
 from gfbench.mavlink.wire import STREAMS
+from gfbench.perf.budget import BUDGET
 
 MODES = ('client', 'peer', 'router')
 DEFAULT_ENDPOINT = 'tcp/127.0.0.1:7447'
@@ -190,10 +192,14 @@ class Inbox:
 
     def get(self, timeout):
         """(key, payload) of the next sample, or None after timeout seconds without one."""
+        t = time.monotonic() if BUDGET.on else None
         try:
             return self._queue.get(timeout=timeout)
         except queue.Empty:
             return None
+        finally:
+            if t is not None:
+                BUDGET.waited('input', time.monotonic() - t)
 
 
 def declare_publisher(session, key):

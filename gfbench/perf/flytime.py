@@ -24,6 +24,8 @@ from pathlib import Path
 
 from bench.truth import bare_stepping_s
 from gfbench.eval import score
+from gfbench.perf import budget
+from gfbench.perf.budget import BUDGET
 from gfbench.procs.fly import FlyOptions, fly
 
 TARGET_RATIO = 2.0
@@ -45,9 +47,11 @@ def _round(profile, seed):
         t0 = time.perf_counter()
         out = subprocess.run([sys.executable, '-m', 'gfbench.perf.flytime', profile.path,
                               str(seed), str(Path(tmp) / 'run.mcap')],
-                             capture_output=True, text=True)
+                             capture_output=True, text=True,
+                             env={**os.environ, budget.ENV: str(Path(tmp) / 'budget')})
         total = time.perf_counter() - t0
         cpu = _cpu_s(resource.RUSAGE_CHILDREN) - cpu0
+        budgets = budget.read_all(Path(tmp) / 'budget') if out.returncode == 0 else {}
     if out.returncode != 0:
         raise RuntimeError(f"fly {profile.name} seed {seed} failed: {out.stderr[-2000:]}")
     m = json.loads(out.stdout)
@@ -55,7 +59,7 @@ def _round(profile, seed):
     # it took (a run is CPU-bound when that nears wall time x cores)
     return {**m, 'profile': profile.name, 'seed': seed, 'fly_s': total, 'bare_jsbsim_s': bare,
             'ratio': total / bare, 'target_ratio': TARGET_RATIO, 'cpu_total_s': cpu,
-            'cores': os.cpu_count()}
+            'cores': os.cpu_count(), 'budgets': budgets}
 
 
 def _cpu_s(who):
@@ -74,18 +78,34 @@ def fly_wall_time(profile):
                f"{m['cpu_total_s']:.1f} s on {m['cores']} cores",
              f"bare JSBSim {m['bare_jsbsim_s']:.1f} s",
              f"ratio {m['ratio']:.2f} (median of {', '.join(f'{r:.2f}' for r in m['ratios'])}), "
-             f"target <= {TARGET_RATIO:g}")]
+             f"target <= {TARGET_RATIO:g}")] + budget_rows(m['budgets'])
+
+
+def budget_rows(budgets):
+    """Each process's CPU split and waits (gfbench.perf.budget), and the critical path."""
+    if not budgets:
+        return []
+    role, idle = budget.critical_path(budgets)
+    rows = [(f"  {name}", budget.summary_line(doc), f"wall {doc['wall_s']:.1f} s", '')
+            for name, doc in budgets.items()]
+    return rows + [("  critical path", f"{role} (waits least on the others)",
+                    'waiting: ' + ', '.join(f"{r} {f:.0%}" for r, f in idle.items()), '')]
 
 
 def main(argv=None):
     """One fly of measure()'s: PROFILE SEED OUT.mcap; its figures as JSON on stdout."""
     profile, seed, out = sys.argv[1:] if argv is None else argv
+    # what came before: the interpreter's start and the imports (fly's children fork after)
+    start_cpu_s = time.process_time()
+    BUDGET.started()
     result = fly(FlyOptions(profile, int(seed), out=Path(out), progress=False),
                  err=io.StringIO())
     if not result.ok:
         print(f"fly failed: {result.failure}", file=sys.stderr)
         return 1
-    score.score(result.runlog)
+    with BUDGET.section('score'):
+        score.score(result.runlog)
+    BUDGET.write(budget.FLY, start_cpu_s)
     n = result.runlog.messages['published']
     print(json.dumps({'run_s': result.wall_s, 'messages': n,
                       'messages_per_s': n / result.wall_s, 'imu_samples': result.runlog.imu_count,

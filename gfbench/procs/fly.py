@@ -36,6 +36,7 @@ from gfbench.log.runlog import LogError, log_exists, read_run
 from gfbench.mavlink.dialect import ensure_generated
 from gfbench.mavlink.wire import nav_role
 from gfbench.offline.pipeline import DEFAULT_GYRO_GRADE
+from gfbench.perf.budget import BUDGET
 from gfbench.procs.benchproc import DEFAULT_TRUTH_RATE_HZ, truth_every
 from gfbench.procs.launch import Forker, release, spawn
 from gfbench.procs.live import check_free, how_to_connect, spelled, ws_url
@@ -187,7 +188,8 @@ def fly(opts: FlyOptions, err=None):
     if failure:
         return FlyResult(run_id, mcap, failure, wall, pids, cpu_s=cpu, forked=forked)
     try:
-        runlog = read_run(mcap)
+        with BUDGET.section('read-back'):
+            runlog = read_run(mcap)
     except LogError as e:
         return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids,
                          cpu_s=cpu, forked=forked)

@@ -27,6 +27,7 @@ from gfbench.bus.session import (
     on_bus,
     open_session,
 )
+from gfbench.perf.budget import BUDGET
 
 EXIT_FAILED = 1
 EXIT_INTERRUPTED = 130
@@ -62,6 +63,7 @@ def run_process(role, args, body):
     """Join the bus as args say (bus.add_bus_arguments), run body(session, keys, log) and
     turn its outcome into an exit status, reporting failures."""
     log = stderr_log(role)
+    BUDGET.started()
     if args.lifeline:
         start_lifeline()
     keys = RunKeys(args.run_id)
@@ -93,6 +95,7 @@ def run_process(role, args, body):
         return EXIT_FAILED
     finally:
         session.close()
+        BUDGET.write(role)
 
 
 def _interrupted(e):
