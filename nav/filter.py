@@ -13,8 +13,10 @@ divergence rule are nav.control's; the Kalman algebra is nav.kalman's, each meas
 A model supplies what differs: `imu` (sample width, a row's specific force), `cfg`, `n`,
 `BIAS` (its bias states, one per IMU output), `strapdown`, `error_model` (F, G), `Q`,
 `bias_bump` (its lumped scale factors), `rate_measurement`, `lateral_velocity_sigma_mps`,
-`record_variances` and its own states' sigmas at a start and a re-alignment. Outputs
-accumulate in `states` (nav_dtype records) and `innovations` (INNOVATION_DTYPE records).
+`record_variances`, `RECORD_RATE` and `record_rate_variance` (the covariance record's rate
+block) and its own states' sigmas at a start and a re-alignment.
+Outputs accumulate in `states` (nav_dtype records), `covariances` (COVARIANCE_DTYPE records,
+one per state) and `innovations` (INNOVATION_DTYPE records).
 """
 from collections import deque
 
@@ -35,6 +37,8 @@ __all__ = ["AidedIns", "AlignmentError", "GfIns", "GfModel", "ground_start"]
 class GfModel:
     """The GF-INS's parts for the engine: the accelerometer array, its strapdown, F and G
     of eq. (26)-(27), Q of eq. (28) and the 18-state layout of eq. (8)."""
+    # the covariance record's rate block (nav.output): the rate state's, as it is
+    RECORD_RATE, record_rate_variance = DW, 0.0
 
     def __init__(self, cfg, array):
         self.cfg, self.imu = cfg, array
@@ -98,7 +102,8 @@ class AidedIns:
         self._bias_idx = np.arange(self.n)[model.BIAS]
         # the biases and their covariance at the last good fix
         self._bias_accepted = (self.ins.b.copy(), self.P[model.BIAS, model.BIAS].copy())
-        self.log = StateLog(self.imu.size, cfg.epochs_per_output, model.record_variances)
+        self.log = StateLog(self.imu.size, cfg.epochs_per_output, model.record_variances,
+                            model.RECORD_RATE, model.record_rate_variance)
         self.log.write(self.ins, self.P, self.aligning)
 
     # -- inputs ------------------------------------------------------------------------
@@ -115,6 +120,11 @@ class AidedIns:
     def states(self):
         """The nav_dtype records output so far (a view: copy to keep)."""
         return self.log.records
+
+    @property
+    def covariances(self):
+        """The COVARIANCE_DTYPE records beside the states (a view: copy to keep)."""
+        return self.log.covariances
 
     @property
     def aligning(self):

@@ -19,7 +19,8 @@ feedback and re-alignment. What is its own:
   sideslip   the lateral-velocity aiding with R for a correlated error (its attitude is
              ~10x tighter than the GF-INS's: nav/defaults.toml, lateral_velocity_*);
   record     nav_dtype(6): the rate is the last sample's compensated rate, its 1-sigma from
-             the gyro-bias variance and that sample's white noise N^2 rate / 2.
+             the gyro-bias variance and that sample's white noise N^2 rate / 2; the
+             covariance record's rate block likewise P's gyro-bias block + N^2 rate / 2 I.
 """
 import math
 
@@ -62,6 +63,9 @@ class GyroModel:
         self._zero_rate_sigma = math.hypot(cfg.zero_rate_sigma_radps,
                                            g.noise_density / math.sqrt(2 * cfg.epoch_s))
         self._sample_rate_var = g.noise_density ** 2 * imu_rate_hz / 2
+        # the covariance record's rate block (nav.output): the rate error -dbg + wg has the
+        # gyro biases' block plus the sample's white noise, as record_variances' rate
+        self.RECORD_RATE, self.record_rate_variance = DBG, self._sample_rate_var
 
     @staticmethod
     def strapdown(state):

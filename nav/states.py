@@ -80,6 +80,26 @@ def nav_dtype(n_sensors):
     ])
 
 
+# The covariance record (nav.output), one per nav_dtype record: the upper triangles (row by
+# row: 11 12 13 22 23 33) of P's 3 x 3 blocks of the record's four 1-sigma'd states, with
+# those fields' meanings: position in N, E, D metres (m^2; the error state's dlat, dlon, dh
+# scaled at the record's position as nav.earth.position_error_ned scales errors), velocity
+# NED (m/s)^2, attitude eps (rad^2), rate (rad/s)^2 (the same quantity as sigma_omega).
+# Cross-covariances between blocks are not recorded.
+COVARIANCE_BLOCKS = ('cov_r_ned', 'cov_v', 'cov_eps', 'cov_omega')
+COVARIANCE_DTYPE = np.dtype([('t_s', 'f8'), *((name, 'f8', (6,)) for name in COVARIANCE_BLOCKS)])
+UPPER3 = np.triu_indices(3)             # the order of a block's 6 numbers
+
+
+def covariance_matrices(records):
+    """(n, 4, 3, 3) symmetric blocks, in COVARIANCE_BLOCKS order, of COVARIANCE_DTYPE records."""
+    out = np.empty((len(records), len(COVARIANCE_BLOCKS), 3, 3))
+    for k, name in enumerate(COVARIANCE_BLOCKS):
+        out[:, k, UPPER3[0], UPPER3[1]] = records[name]
+        out[:, k, UPPER3[1], UPPER3[0]] = records[name]
+    return out
+
+
 INNOVATION_DTYPE = np.dtype([
     ('t_s', 'f8'),                  # fix time of validity
     ('nu', 'f8', (6,)),             # z - H x: lat (rad), lon (rad), h (m), vN, vE, vD (m/s)

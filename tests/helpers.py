@@ -30,6 +30,7 @@ from gfbench.log.runlog import LogWriter
 from gfbench.mavlink.wire import (
     Encoder,
     codec,
+    covariance_records,
     gps_records,
     innovation_records,
     innovations_from,
@@ -207,7 +208,7 @@ def offline_run(seed=1, mode=None):
     return run, res, runlog_from_offline(run, res, cfg.mode)
 
 
-def _streams(run, res, truth_every):
+def _streams(run, res, truth_every, covariance):
     """(topic, wire records, t_s) of every recorded stream; seqs count from 0 in each."""
     truth = run.truth[::truth_every]
     yield 'truth', truth_records(0, truth), truth['t_s']
@@ -215,23 +216,27 @@ def _streams(run, res, truth_every):
     state, sigma = nav_records(0, res.states)
     yield 'nav/state', state, res.states['t_s']
     yield 'nav/sigma', sigma, res.states['t_s']
+    if covariance:
+        yield 'nav/covariance', covariance_records(0, res.covariances), res.states['t_s']
     yield 'nav/innovation', innovation_records(0, res.innovations), res.innovations['t_s']
 
 
-def _messages(run, res, truth_every):
+def _messages(run, res, truth_every, covariance):
     """(t_s, topic, seq, records) of every recorded frame, records a one-record batch."""
-    for topic, records, t_s in _streams(run, res, truth_every):
+    for topic, records, t_s in _streams(run, res, truth_every, covariance):
         for seq, t in enumerate(t_s.tolist()):
             yield t, topic, seq, records[seq:seq + 1]
 
 
-def write_log(path, run, res, mode, truth_every=10):
+def write_log(path, run, res, mode, truth_every=10, covariance=True):
+    """covariance=False: without the nav's covariance records, as logs older than them."""
     out = LogWriter(path)
     start = rundocs.start_document(RUN_ID, run, mode, truth_every, 64, ('nav', 'record'))
     out.document('control', start, start['t_s'])
     out.metadata('gfbench.run', start)
     published = {}
-    for t_s, topic, seq, records in sorted(_messages(run, res, truth_every), key=lambda m: m[0]):
+    for t_s, topic, seq, records in sorted(_messages(run, res, truth_every, covariance),
+                                           key=lambda m: m[0]):
         out.frames(topic, codec(topic), records, [t_s], [seq])
         published[topic] = published.get(topic, 0) + 1
     t_end = float(run.truth['t_s'][-1])

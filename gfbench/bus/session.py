@@ -2,7 +2,8 @@
 
 Every run lives under gfbench/<run-id>/, so several runs share one router without crosstalk:
 
-  imu  gps  truth  truth/hil  nav/state  nav/sigma  nav/innovation   MAVLink frames (wire)
+  imu  gps  truth  truth/hil  nav/state  nav/sigma  nav/covariance  nav/innovation
+                              MAVLink frames (wire)
   control                     JSON documents: start and end of the run (rundocs)
   ack/<role>                  JSON progress of each consumer, for the bench's flow control
   alive/<role>/<zenoh id>     liveliness tokens: who is on the run, and who went away

@@ -15,7 +15,7 @@
   gfbench review A.mcap [B.mcap] [-o DIR]       HTML report of a run, or two overlaid
   gfbench view LOG.mcap [--layout F.json]      open a run log in Foxglove, or say how
   gfbench regress [PROFILE ...] [--seed N ...]  every profile against the repo's baseline
-  gfbench montecarlo PROFILE --runs N    N seeds of a profile: ANEES, RMS vs sigma
+  gfbench montecarlo PROFILE --runs N    N seeds of a profile: ANEES, RMS vs sigma, PCRB
   gfbench sweep SPEC.toml [-o DIR]       a design study: a grid of profile keys x seeds
   gfbench --version                      the package version and its git commit
 """
@@ -59,7 +59,8 @@ _PROCESSES = {   # subcommand: (module with add_arguments(parser) and run(args),
     'view': ('gfbench.cli.view', 'open a run log in Foxglove, or say how; its layout'),
     'regress': ('gfbench.eval.regress', 'every profile and seed against the regression baseline'),
     'montecarlo': ('gfbench.eval.montecarlo',
-                   'many seeds of one profile: ANEES, RMS against sigma'),
+                   'many seeds of one profile: ANEES, RMS against sigma and '
+                   'the posterior Cramer-Rao bound'),
     'compare': ('gfbench.eval.compare', 'the GF-INS against gyro INSs on every profile, with '
                                         'GPS and through outages (the README table)'),
     'sweep': ('gfbench.study.sweep', 'a design study: a grid over profile keys x seeds x '

@@ -5,17 +5,22 @@ The profile's JSBSim truth is flown once and handed to every worker (gfbench.off
 this process, an embedded Dask cluster or --scheduler's); each worker simulates the sensors
 of a seed, runs the filter and returns its score and error track (gfbench.eval.tracks). Over
 the ensemble:
-  ANEES(t)   mean over runs of each block's diagonal NEES at each nav sample, against the
-             chi^2 95 % bounds of a mean of n independent chi^2(dof): chi^2(n dof)/n
+  ANEES(t)   mean over runs of each block's NEES at each nav sample, against the chi^2
+             95 % bounds of a mean of n independent chi^2(dof): chi^2(n dof)/n; the NEES
+             with each block's full 3 x 3 covariance (anees, nees_kind 'full'), and the
+             diagonal one beside it (anees_diagonal)
   RMS(t)     per channel, the RMS over runs of the error beside the RMS of the filter's
              sigma (sqrt of the mean variance): a consistent filter has them equal
   divergence how many runs diverged (gfbench.eval.score's rules)
+  PCRB       per channel beside the RMS, sqrt of the posterior Cramer-Rao bound of the
+             flight over the same window and the efficiency RMS / sqrt(PCRB)
+             (gfbench.eval.pcrb; --no-pcrb skips it)
 The report (DIR/index.html with PNGs, DIR/montecarlo.json) is built with review's pieces.
 See docs/scoring.md.
 """
 import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -23,7 +28,7 @@ import numpy as np
 from bench.profile import DEFAULT_PROFILE, GRADES, load_profile
 from gfbench.cli.args import gyro_grade_argument, seed_argument
 from gfbench.cli.errors import UsageError, guarded
-from gfbench.eval import plots
+from gfbench.eval import pcrb, plots
 from gfbench.eval.report import Report
 from gfbench.eval.score import NEES_BLOCKS, fmt, ins_label, jsonable, score, settle_time
 from gfbench.eval.tracks import SIGMA_GROUPS, match, nav_track
@@ -60,6 +65,7 @@ class Member:
     track: object | None        # tracks.Track
     settle_s: float | None
     error: str | None
+    nees_full: np.ndarray | None = None     # (samples, blocks) of the track (full_block_nees)
 
 
 def run_member(job):
@@ -67,8 +73,9 @@ def run_member(job):
         log = run_offline(job.profile, job.seed, job.grade, job.mode, (job.ins,),
                           job.gyro_grade)
         nav = nav_track(log)
-        return Member(job.seed, score(log, job.settle_s), nav.track,
-                      settle_time(nav, job.settle_s)[0], None)
+        # the blocks' NEES made here, and the covariances left behind: what a worker sends
+        return Member(job.seed, score(log, job.settle_s), replace(nav.track, cov=None),
+                      settle_time(nav, job.settle_s)[0], None, full_block_nees(nav.track))
     except Exception as e:      # a failed run is counted and named, the ensemble goes on
         return Member(job.seed, None, None, None, f"{type(e).__name__}: {e}")
 
@@ -84,19 +91,28 @@ class Ensemble:
     settle_s: float
     ins: str = DEFAULT_INS
     gyro_grade: str = DEFAULT_GYRO_GRADE
+    nees_full: np.ndarray | None = None     # (runs, T, blocks): full_block_nees on the grid
 
     @property
     def good(self):
         return [m for m in self.members if m.track is not None]
 
-    def nees(self, block):
-        """(runs, T) diagonal NEES of a block."""
+    @property
+    def nees_kind(self):
+        """'full' where every run recorded its covariance blocks, else 'diagonal'."""
+        return 'diagonal' if self.nees_full is None else 'full'
+
+    def nees(self, block, kind):
+        """(runs, T) NEES of a block: 'diagonal', or 'full' (its full 3 x 3 covariance)."""
+        if kind == 'full':
+            return self.nees_full[:, :, ANEES_BLOCKS.index(block)]
         cols = [i for i, c in enumerate(self.channels) if c.group == block]
         return np.sum((self.error[:, :, cols] / self.sigma[:, :, cols]) ** 2, axis=2)
 
-    def anees(self, block):
-        """(ANEES (T,), its lower and upper chi^2 95 % bounds (T,)) over the finite runs."""
-        x = self.nees(block)
+    def anees(self, block, kind=None):
+        """(ANEES (T,), its lower and upper chi^2 95 % bounds (T,)) over the finite runs, of
+        the NEES of kind (default: the ensemble's nees_kind)."""
+        x = self.nees(block, kind or self.nees_kind)
         finite = np.isfinite(x)
         n = finite.sum(0)
         mean = np.where(n > 0, np.where(finite, x, 0).sum(0) / np.maximum(n, 1), np.nan)
@@ -143,7 +159,28 @@ def run_ensemble(profile, seeds, grade=None, mode=None, settle_s=None, workers=N
         i, found = match(grid, m.track.t_s, rate)
         error[r, found], sigma[r, found] = m.track.error[i[found]], m.track.sigma[i[found]]
     return Ensemble(profile, tuple(members), grid, error, sigma, good[0].track.channels,
-                    max(m.settle_s for m in good), ins, gyro_grade)
+                    max(m.settle_s for m in good), ins, gyro_grade,
+                    full_nees_on_grid(good, grid, rate))
+
+
+def full_block_nees(track):
+    """(samples, blocks): each ANEES block's NEES with its full 3 x 3 covariance, per sample
+    of a track (tracks.Track.nees_full); None for a track without covariances."""
+    if track.cov is None:
+        return None
+    return np.stack([track.nees_full(block) for block in ANEES_BLOCKS], -1)
+
+
+def full_nees_on_grid(good, grid, rate):
+    """(runs, T, blocks) of the runs' full_block_nees on the time grid (NaN where a run has
+    no sample); None unless every run has them."""
+    if any(m.nees_full is None for m in good):
+        return None
+    out = np.full((len(good), len(grid), len(ANEES_BLOCKS)), np.nan)
+    for r, m in enumerate(good):
+        i, found = match(grid, m.track.t_s, rate)
+        out[r, found] = m.nees_full[i[found]]
+    return out
 
 
 def summary(ens):
@@ -159,25 +196,35 @@ def summary(ens):
            'failed': [{'seed': m.seed, 'error': m.error} for m in ens.members if m.error],
            'diverged': sum(bool(m.doc['diverged']) for m in good),
            'diverged_seeds': [m.seed for m in good if m.doc['diverged']],
-           'settle_s': ens.settle_s, 'nees_kind': 'diagonal', 'anees': {}, 'channels': {},
+           'settle_s': ens.settle_s, **anees_document(ens, settled), 'channels': {},
            'seeds': [{'seed': m.seed, 'rms_horizontal_m': m.doc['rms']['horizontal_m'],
                       'rms_heading_deg': m.doc['rms']['heading_deg'],
                       'nis_mean': m.doc['nis_mean'], 'nees_mean': m.doc['nees_mean'],
                       'within_1sigma_mean': m.doc['within_1sigma_mean'],
                       'diverged': m.doc['diverged']} for m in good]}
-    for block in ANEES_BLOCKS:
-        mean, lo, hi = ens.anees(block)
-        m, low, high = mean[settled], lo[settled], hi[settled]
-        doc['anees'][block] = {'dof': 3 * len(NEES_BLOCKS[block]),
-                               'time_mean': float(np.nanmean(m)),
-                               'inside_band95': float(np.mean((m >= low) & (m <= high))),
-                               'above_band95': float(np.mean(~(m <= high)))}
     for i, c in enumerate(ens.channels):
         if c.group in SIGMA_GROUPS:
             e = float(np.sqrt(np.nanmean(err_rms[settled, i] ** 2))) * c.scale
             s = float(np.sqrt(np.nanmean(sig_rms[settled, i] ** 2))) * c.scale
             doc['channels'][c.key] = {'rms_error': e, 'rms_sigma': s, 'ratio': e / s}
     return jsonable(doc)
+
+
+def anees_document(ens, settled):
+    """nees_kind, and per ANEES block over the settled samples (the mask settled) the ANEES'
+    time mean and the fractions inside and above its bounds: anees of that kind, and
+    anees_diagonal."""
+    def figures(kind):
+        out = {}
+        for block in ANEES_BLOCKS:
+            mean, lo, hi = ens.anees(block, kind)
+            m, low, high = mean[settled], lo[settled], hi[settled]
+            out[block] = {'dof': 3 * len(NEES_BLOCKS[block]), 'time_mean': float(np.nanmean(m)),
+                          'inside_band95': float(np.mean((m >= low) & (m <= high))),
+                          'above_band95': float(np.mean(~(m <= high)))}
+        return out
+    return {'nees_kind': ens.nees_kind, 'anees': figures(ens.nees_kind),
+            'anees_diagonal': figures('diagonal')}
 
 
 def _whose(doc):
@@ -189,21 +236,36 @@ def summary_lines(doc):
     lines = [f"{doc['profile']}{_whose(doc)}: {doc['completed']} of {doc['runs']} runs completed, "
              f"{doc['diverged']} diverged {doc['diverged_seeds'] or ''}".rstrip()]
     lines += [f"failed seed {f['seed']}: {f['error']}" for f in doc['failed']]
+    return lines + anees_lines(doc)
+
+
+def anees_lines(doc):
+    """A line per ANEES block: its figures, and beside full-block ones the diagonal ones."""
+    full = doc['nees_kind'] == 'full'
+    lines = []
     for block, a in doc['anees'].items():
-        lines.append(f"ANEES {block} ({a['dof']} dof, diagonal): time mean {fmt(a['time_mean'])}, "
-                     f"{fmt(a['inside_band95'], '.1%')} of settled samples inside the chi^2 "
-                     f"95 % bounds, {fmt(a['above_band95'], '.1%')} above")
+        d = doc['anees_diagonal'][block]
+        lines.append(f"ANEES {block} ({a['dof']} dof, {'full 3x3' if full else 'diagonal'}): "
+                     f"time mean {fmt(a['time_mean'])}, {fmt(a['inside_band95'], '.1%')} of "
+                     f"settled samples inside the chi^2 95 % bounds, "
+                     f"{fmt(a['above_band95'], '.1%')} above"
+                     + (f"; diagonal: time mean {fmt(d['time_mean'])}, "
+                        f"{fmt(d['inside_band95'], '.1%')} inside" if full else ''))
     return lines
 
 
 # -- figures and report --------------------------------------------------------------------
 def anees_figure(ens):
-    fig, axes = plots.grid(len(ANEES_BLOCKS), 1, f"ANEES over {len(ens.good)} runs (diagonal "
+    kind = 'full 3x3 blocks' if ens.nees_kind == 'full' else 'diagonal'
+    fig, axes = plots.grid(len(ANEES_BLOCKS), 1, f"ANEES over {len(ens.good)} runs ({kind} "
                            "NEES) with its chi^2 95 % bounds", row_height=2.3)
     for r, block in enumerate(ANEES_BLOCKS):
         ax = axes[r][0]
         mean, lo, hi = ens.anees(block)
         ax.semilogy(ens.t_s, mean, '-', lw=0.7, color=plots.RUN_COLORS[0], label='ANEES')
+        if ens.nees_kind == 'full':
+            ax.semilogy(ens.t_s, ens.anees(block, 'diagonal')[0], '-', lw=0.5,
+                        color=plots.RUN_COLORS[1], alpha=0.6, label='diagonal')
         ax.fill_between(ens.t_s, lo, hi, color=plots.BAND_COLOR, alpha=0.25, lw=0,
                         label='95 % bounds')
         dof = 3 * len(NEES_BLOCKS[block])
@@ -241,6 +303,7 @@ def write_report(ens, doc, out_dir):
     report.table(('channel', 'RMS error', 'RMS sigma', 'ratio'),
                  [(k, fmt(c['rms_error']), fmt(c['rms_sigma']), fmt(c['ratio'], '.2f'))
                   for k, c in doc['channels'].items()])
+    pcrb.report_section(report, doc)
     report.heading('seeds')
     keys = ('seed', 'rms_horizontal_m', 'rms_heading_deg', 'nis_mean', 'nees_mean',
             'within_1sigma_mean', 'diverged')
@@ -280,6 +343,8 @@ def add_arguments(p):
                    help='report folder (default montecarlo-<profile>-<N>, with --ins gyro '
                         'montecarlo-<profile>-gyro-<N>)')
     engine_arguments(p)
+    p.add_argument('--no-pcrb', action='store_true',
+                   help='skip the posterior Cramer-Rao bound (one noise-free run more)')
     p.add_argument('--json', action='store_true', help='print the summary as JSON')
 
 
@@ -297,10 +362,13 @@ def run(args):
         wall = time.perf_counter() - t0
         doc = summary(ens)
         doc['wall_s'] = wall
+        if not args.no_pcrb:
+            doc['pcrb'] = pcrb.for_ensemble(ens, args.grade, args.filter_mode)
         which = '' if args.ins == DEFAULT_INS else f"-{args.ins}"
         out = write_report(ens, doc, args.out or
                            Path(f"montecarlo-{profile.name}{which}-{args.runs}"))
         print(json.dumps(doc, indent=2) if args.json else
-              '\n'.join(summary_lines(doc) + [f"{wall:.1f} s for {args.runs} runs; report {out}"]))
+              '\n'.join(summary_lines(doc) + pcrb.lines(doc)
+                        + [f"{wall:.1f} s for {args.runs} runs; report {out}"]))
         return 0
     return guarded('montecarlo', body)

@@ -7,11 +7,15 @@ true, SI), converted to report units (deg for _deg keys) on the way out.
   accuracy     per channel RMS, max |e| and 95th percentile of |e|, for the whole run and
                for the settled window (t >= settle_s), the same for the GPS fixes alone
   consistency  fraction of samples within +-1/2/3 sigma per channel with a filter sigma;
-               diagonal NEES per block (position, velocity, attitude eps, omega; and the
-               9-state position+velocity+attitude) against chi^2 95 % per sample; NIS per
-               GPS fix against chi^2(6) 95 %, and its mean against chi^2(6 n)/n
+               NEES per block (position, velocity, attitude eps, omega; and the 9-state
+               position+velocity+attitude) against chi^2 95 % per sample: with each block's
+               full 3 x 3 covariance where the log has it (nees, nees_kind 'full'; the
+               combined one the sum of its three blocks', cross-block covariances not being
+               recorded), the diagonal one beside it (nees_diagonal; nees too, kind
+               'diagonal', for a log without covariances); NIS per GPS fix against
+               chi^2(6) 95 %, and its mean against chi^2(6 n)/n
   divergence   the filter's own flag and rule (nav_summary) and this module's: position or
-               attitude NEES above its chi^2 99.9 % point in most of the samples of
+               attitude diagonal NEES above its chi^2 99.9 % point in most of the samples of
                DIVERGENCE_S
 The top-level keys (rms, gps_rms, within_1sigma, nis_mean, nees_mean) are over the settled
 window: from the take-off of a ground start, or SETTLE_AIR_START_S after an air start's
@@ -68,7 +72,8 @@ def score_ins(log, settle_s=None):
     accuracy = {'whole': {'nav': _accuracy(track), 'gps': _accuracy(gps)},
                 'settled': {'nav': _accuracy(settled), 'gps': _accuracy(gps_settled)}}
     within = {f'within_{k}sigma': _within(settled, k) for k in SIGMA_LEVELS}
-    nees = {name: _nees(settled, groups) for name, groups in NEES_BLOCKS.items()}
+    nees_diagonal = {name: _nees(settled, groups) for name, groups in NEES_BLOCKS.items()}
+    nees, nees_kind, nees_basis = nees_full(settled, nees_diagonal)
     nis = _nis(log.innovations, settle)
     divergence = {'filter': _filter_divergence(log.nav_summary, log.messages.get('nav')),
                   'nees': _nees_divergence(track)}
@@ -90,7 +95,7 @@ def score_ins(log, settle_s=None):
         'within_1sigma_mean': _mean(within['within_1sigma'].values()),
         'nis_mean': nis['mean'],
         'nees_mean': nees[NEES_SUMMARY]['mean'], 'nees_dof': nees[NEES_SUMMARY]['dof'],
-        'nees_kind': 'diagonal',
+        'nees_kind': nees_kind, 'nees_basis': nees_basis,
         'diverged': bool(divergence['filter']['diverged'] or divergence['nees']['diverged']),
         'messages': {k: int(log.messages.get(k, 0)) for k in
                      ('published', 'received', 'lost', 'malformed')},
@@ -99,7 +104,7 @@ def score_ins(log, settle_s=None):
         'consistency': {**within, 'expected_gaussian': {f'within_{k}sigma': math.erf(k / 2 ** .5)
                                                         for k in SIGMA_LEVELS},
                         'gps_within_1sigma': _within(gps_settled, 1)},
-        'nees': nees, 'nis': nis, 'divergence': divergence,
+        'nees': nees, 'nees_diagonal': nees_diagonal, 'nis': nis, 'divergence': divergence,
         'outages': outages.score_outages(log, track),
     }
     return jsonable(doc)
@@ -166,8 +171,30 @@ def _mean(values):
 
 
 def _nees(track, groups):
-    dof = 3 * len(groups)
-    x = track.nees(groups)
+    """The diagonal NEES figures of the groups' channels."""
+    return _nees_figures(track.nees(groups), 3 * len(groups))
+
+
+FULL_BASIS = ("each block's full 3 x 3 covariance (the log's nav/covariance); combined: the "
+              "sum of the position, velocity and attitude blocks' (cross-block covariances "
+              "are not recorded: its mean is 9 for a consistent filter, its spread not "
+              "chi^2(9)'s)")
+DIAGONAL_BASIS = ("the log has no nav/covariance records (older than them, or a board that "
+                  "sends none): diagonal NEES only, blind to the correlations within a block")
+
+
+def nees_full(track, diagonal):
+    """(NEES figures per NEES_BLOCKS block, their kind, its basis): with each block's full
+    3 x 3 covariance where the track has it, else the diagonal figures given."""
+    if track.cov is None:
+        return diagonal, 'diagonal', DIAGONAL_BASIS
+    return ({name: _nees_figures(sum(track.nees_full(g) for g in groups), 3 * len(groups))
+             for name, groups in NEES_BLOCKS.items()}, 'full', FULL_BASIS)
+
+
+def _nees_figures(x, dof):
+    """Mean of the per-sample NEES x (dof) and the fraction inside its chi^2 95 % band (a
+    NaN counts as outside)."""
     lo, hi = chi2_ppf(0.025, dof), chi2_ppf(0.975, dof)
     return {'dof': dof, 'mean': float(np.mean(x)) if len(x) else math.nan,
             'band95': [lo, hi],
@@ -282,10 +309,7 @@ def summary_lines(doc):
              f"{fmt(nis['inside_band95'], '.1%')} of fixes inside the per-fix band "
              f"{nis['band95_per_fix'][0]:.2f}-{nis['band95_per_fix'][1]:.2f}; "
              f"{nis['rejected']} rejected by the gate"]
-    for name, n in doc['nees'].items():
-        lines.append(f"NEES {name} ({n['dof']} dof, diagonal): mean {fmt(n['mean'])}, "
-                     f"{fmt(n['inside_band95'], '.1%')} of samples inside the chi^2 95 % band "
-                     f"{n['band95'][0]:.2f}-{n['band95'][1]:.2f}")
+    lines += nees_lines(doc)
     lines.append(f"diverged: {'YES' if doc['diverged'] else 'no'}")
     for who, d in doc['divergence'].items():
         state = 'unknown' if d['diverged'] is None else ('YES' if d['diverged'] else 'no')
@@ -298,6 +322,22 @@ def summary_lines(doc):
     if doc['truncated']:
         lines.append('TRUNCATED: the log ends early; scored as far as it goes')
     return lines + [f"problem: {p}" for p in doc['problems']]
+
+
+def nees_lines(doc):
+    """A line per NEES block: the headline kind's figures, and beside full-block ones the
+    diagonal ones; for a log without covariances, why it is diagonal only."""
+    full = doc['nees_kind'] == 'full'
+    kind = 'full 3x3 blocks' if full else 'diagonal'
+    lines = []
+    for name, n in doc['nees'].items():
+        d = doc['nees_diagonal'][name]
+        lines.append(f"NEES {name} ({n['dof']} dof, {kind}): mean {fmt(n['mean'])}, "
+                     f"{fmt(n['inside_band95'], '.1%')} of samples inside the chi^2 95 % band "
+                     f"{n['band95'][0]:.2f}-{n['band95'][1]:.2f}"
+                     + (f"; diagonal: mean {fmt(d['mean'])}, {fmt(d['inside_band95'], '.1%')}"
+                        if full else ''))
+    return lines + ([] if full else [f"NEES: {doc['nees_basis']}"])
 
 
 def text_row(cells, widths):

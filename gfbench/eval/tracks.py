@@ -12,8 +12,12 @@ Errors are estimated minus true (nav package conventions), SI, per channel:
   roll/pitch/heading  differences of the Euler angles (wrapped); the filter has no sigma
   eps_n/eps_e/eps_d   the filter's attitude error state eps: C_hat = (I - [eps x]) C
   omega_x/y/z         body rate error omega_hat - omega (b frame)
-Sigmas are the filter's 1-sigma per state, without cross-covariances, so NEES here is
-diagonal: the sum over a block of (e_i / sigma_i)^2. See docs/scoring.md.
+Sigmas are the filter's 1-sigma per state; where the log has the nav's covariance records
+(nav/covariance), a track also holds each SIGMA_GROUPS block's full 3 x 3 covariance (cov),
+the position's in N, E, D metres as the errors. NEES of a block is then e^T P^-1 e with
+that block (nees_full, what the field calls NEES), and the diagonal one, the sum over the
+block of (e_i / sigma_i)^2 (nees), is kept beside it: it ignores the correlations within a
+block. Cross-covariances between blocks are not recorded. See docs/scoring.md.
 """
 import math
 from dataclasses import dataclass
@@ -22,6 +26,7 @@ import numpy as np
 
 from nav import earth
 from nav.rotation import attitude_error, euler_from_quat, mat_from_quat, wrap_angle
+from nav.states import covariance_matrices
 
 
 class ScoreError(ValueError):
@@ -62,17 +67,21 @@ NAV_CHANNELS = (
     Channel('omega_z_radps', 'omega', 'omega z'),
 )
 GPS_CHANNELS = NAV_CHANNELS[:6]
-# the blocks of the filter state whose 1-sigma the nav record carries (NEES blocks)
+# the blocks of the filter state whose 1-sigma the nav record carries (NEES blocks), in the
+# order of the covariance record's blocks (nav.states.COVARIANCE_BLOCKS)
 SIGMA_GROUPS = ('position', 'velocity', 'attitude', 'omega')
 
 
 @dataclass(frozen=True)
 class Track:
-    """Errors (n, channels) against truth with their 1-sigma (NaN where there is none)."""
+    """Errors (n, channels) against truth with their 1-sigma (NaN where there is none), and
+    cov (n, 4, 3, 3), the covariance of each SIGMA_GROUPS block's channels, or None where
+    the run recorded none."""
     t_s: np.ndarray
     error: np.ndarray
     sigma: np.ndarray
     channels: tuple
+    cov: np.ndarray | None = None
 
     def index(self, key):
         return [c.key for c in self.channels].index(key)
@@ -85,12 +94,34 @@ class Track:
         return [i for i, c in enumerate(self.channels) if c.group == group]
 
     def where(self, mask):
-        return Track(self.t_s[mask], self.error[mask], self.sigma[mask], self.channels)
+        return Track(self.t_s[mask], self.error[mask], self.sigma[mask], self.channels,
+                     None if self.cov is None else self.cov[mask])
 
     def nees(self, groups):
         """Diagonal NEES over the channels of the given groups, per sample."""
         cols = [i for g in groups for i in self.columns(g)]
         return np.sum((self.error[:, cols] / self.sigma[:, cols]) ** 2, axis=1)
+
+    def nees_full(self, group):
+        """NEES e^T P^-1 e of a SIGMA_GROUPS block with its full 3 x 3 covariance, per sample
+        (None without cov)."""
+        if self.cov is None:
+            return None
+        return quadratic_form_inverse(self.cov[:, SIGMA_GROUPS.index(group)],
+                                      self.error[:, self.columns(group)])
+
+
+def quadratic_form_inverse(P, e):
+    """e^T P^-1 e per sample of symmetric P (n, 3, 3) and e (n, 3), by the adjugate: a
+    singular or non-finite P gives inf or NaN there, never an exception for the batch."""
+    a, b, c, d, f, g = (P[:, i, j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)))
+    # the cofactors of the symmetric P = [[a, b, c], [b, d, f], [c, f, g]]
+    A, B, C = d * g - f * f, c * f - b * g, b * f - c * d
+    D, E, F = a * g - c * c, b * c - a * f, a * d - b * b
+    x, y, z = e[:, 0], e[:, 1], e[:, 2]
+    q = A * x * x + D * y * y + F * z * z + 2 * (B * x * y + C * x * z + E * y * z)
+    with np.errstate(divide='ignore', invalid='ignore'):
+        return q / (a * A + b * B + c * C)
 
 
 @dataclass(frozen=True)
@@ -148,6 +179,8 @@ def nav_track(log):
     S = log.states
     i, found = match(S['t_s'], log.truth['t_s'], imu_rate_hz(log))
     S, T = S[found], log.truth[i[found]]
+    cov = None if log.covariances is None else _covariances(S['t_s'], log.covariances,
+                                                            imu_rate_hz(log))
     e_r = earth.position_error_ned(S['lat_rad'], S['lon_rad'], S['h_m'],
                                    T['lat_rad'], T['lon_rad'], T['h_m'])
     s_r = np.abs(_metres(S['lat_rad'], S['lon_rad'], S['h_m'], *S['sigma_r'].T))
@@ -157,8 +190,17 @@ def nav_track(log):
     no_sigma = np.full((len(S), 3), np.nan)
     error = np.hstack([e_r, S['v_n'] - T['v_n'], euler, eps, S['omega_ib_b'] - T['omega_ib_b']])
     sigma = np.hstack([s_r, S['sigma_v'], no_sigma, S['sigma_eps'], S['sigma_omega']])
-    return NavTrack(Track(S['t_s'], error, sigma, NAV_CHANNELS), T['on_ground'].copy(),
+    return NavTrack(Track(S['t_s'], error, sigma, NAV_CHANNELS, cov), T['on_ground'].copy(),
                     S['aligning'].copy(), int((~found).sum()))
+
+
+def _covariances(t_s, records, rate):
+    """(n, 4, 3, 3) blocks of the covariance records of the nav states at times t_s (those
+    of the same IMU sample; NaN for a state without one)."""
+    j, found = match(t_s, records['t_s'], rate)
+    out = np.full((len(t_s), len(SIGMA_GROUPS), 3, 3), np.nan)
+    out[found] = covariance_matrices(records[j[found]])
+    return out
 
 
 def gps_track(log):

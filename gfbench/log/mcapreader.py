@@ -1,9 +1,10 @@
 """MCAP files read for their data: read_messages keeps the messages of the topics asked for.
 
-The records are walked with struct, keeping only the data of the topics asked for and
-counting the others, from the message indexes of chunks that hold nothing else; a file is
-read as far as its records are whole and intact (a truncated or damaged tail is reported,
-not fatal). Chunks uncompressed, zstd or lz4. See docs/mcap.md.
+The records are walked with struct, keeping only the data of the topics asked for (and,
+for those asked, their sequence numbers and times) and counting the others, from the
+message indexes of chunks that hold nothing else; a file is read as far as its records are
+whole and intact (a truncated or damaged tail is reported, not fatal). Chunks uncompressed,
+zstd or lz4. See docs/mcap.md.
 """
 import struct
 import zlib
@@ -24,16 +25,18 @@ from gfbench.log.mcapformat import (
     OP_FOOTER,
     OP_MESSAGE,
     OP_MESSAGE_INDEX,
+    OP_SCHEMA,
     RECORD,
 )
 
-# a Message record's sequence number: after its opcode, length and channel id
+# a Message record's sequence number, log and publish times: after its opcode, length and
+# channel id
 _SEQUENCE = struct.Struct('<I')
+_SEQUENCE_TIMES = struct.Struct('<IQQ')
 _ZSTD = zstandard.ZstdDecompressor()
 _DECOMPRESS = {'': lambda data, size: data,
                'zstd': lambda data, size: _ZSTD.decompress(data, max_output_size=size),
                'lz4': lambda data, size: lz4.frame.decompress(data)}
-
 
 
 class McapError(ValueError):
@@ -45,13 +48,23 @@ class UnsupportedCompression(ValueError):
     here, whatever comes before it (read_messages raises it)."""
 
 
+@dataclass(frozen=True)
+class Channel:
+    """A channel as its records register it (its schema's fields None if it has none)."""
+    message_encoding: str
+    schema_name: str | None
+    schema_encoding: str | None
+    schema: bytes | None
+
+
 @dataclass
 class Contents:
     """What read_messages found: the data of the messages of the topics asked for (in file
-    order), every topic's message count, the topics of the channels registered, how many
-    bytes were read as whole records, whether the footer was reached and, if a damaged or
-    cut record stopped the reading, why (None if none did); and, for the topics asked for
-    them, the messages' sequence numbers (beside their data)."""
+    order), every topic's message count, the topics of the channels registered (and each
+    one's Channel), how many bytes were read as whole records, whether the footer was
+    reached and, if a damaged or cut record stopped the reading, why (None if none did);
+    and, for the topics asked for them, the messages' sequence numbers, log and publish
+    times (ns; beside their data)."""
     data: dict
     sequences: dict = field(default_factory=dict)
     counts: Counter = field(default_factory=Counter)
@@ -59,16 +72,22 @@ class Contents:
     read_to: int = 0
     finished: bool = False
     error: str | None = None
+    log_times: dict = field(default_factory=dict)
+    publish_times: dict = field(default_factory=dict)
+    channels: dict = field(default_factory=dict)        # topic -> Channel
 
 
-def read_messages(data, topics, sequences=()):
+def read_messages(data, topics, sequences=(), times=()):
     """Contents of MCAP bytes (magic included), read as far as the records are whole and
     intact: chunks uncompressed or in zstd or lz4 (UnsupportedCompression for others), their
     CRCs checked. A chunk whose message indexes name only channels of topics not asked for
     is counted from them, unread, when the file's summary has registered every channel
     beforehand (a chunk may hold Channel records: without the summary, skipping one could
-    lose a channel). `sequences`: topics asked for whose sequence numbers to keep too."""
-    reader = _Reader(topics, sequences)
+    lose a channel). `sequences`, `times`: topics asked for whose sequence numbers, or log
+    and publish times, to keep too. Each of the three is a collection of topics (each of
+    which gets its lists in Contents, empty if the file has no such channel) or a predicate
+    of a topic (the topics it accepts get theirs as their channels are registered)."""
+    reader = _Reader(topics, sequences, times)
     out = reader.out
     complete = reader.summary(data)
     pos = len(MAGIC)
@@ -129,12 +148,31 @@ def _chunk_records(data, pos, end):
     return records
 
 
+def _selection(topics):
+    """(predicate, topics listed beforehand) of a collection of topics or a predicate."""
+    if callable(topics):
+        return topics, ()
+    topics = frozenset(topics)
+    return topics.__contains__, topics
+
+
 class _Reader:
     """Channels as they are registered, and the messages of runs of records into Contents."""
 
-    def __init__(self, topics, sequences=()):
-        self.out = Contents({t: [] for t in topics}, {t: [] for t in sequences})
+    def __init__(self, topics, sequences=(), times=()):
+        self.out = Contents({})
+        # (the lists of Contents a topic gets, whether it gets them): data, sequences, times
+        self._wanted = []
+        for lists, which in (((self.out.data,), topics), ((self.out.sequences,), sequences),
+                             ((self.out.log_times, self.out.publish_times), times)):
+            keeps, listed = _selection(which)
+            self._wanted.append((lists, keeps))
+            for topic in listed:
+                for d in lists:
+                    d[topic] = []
+        self.keeps = self._wanted[0][1]
         self.channels = {}                  # id -> topic
+        self._schemas = {}                  # id -> (name, encoding, data)
 
     def summary(self, data):
         """Register the channels of the file's summary; False unless it ends with an intact
@@ -154,8 +192,8 @@ class _Reader:
             summary.records(data, start, foot, top=False)
         except McapError:
             return False
-        self.channels.update(summary.channels)
-        self.out.topics |= summary.out.topics
+        for cid, topic in summary.channels.items():
+            self._register(cid, topic, summary.out.channels[topic])
         return True
 
     def counted(self, data, pos):
@@ -169,7 +207,7 @@ class _Reader:
                 return False                # the walk that reads the chunk will say why
             cid, size = struct.unpack_from('<HI', data, pos + RECORD.size)
             topic = self.channels.get(cid)
-            if topic is None or topic in self.out.data or size % INDEX_ENTRY.itemsize \
+            if topic is None or self.keeps(topic) or size % INDEX_ENTRY.itemsize \
                     or size != end - pos - RECORD.size - 6:
                 return False
             counts[topic] += size // INDEX_ENTRY.itemsize
@@ -197,6 +235,8 @@ class _Reader:
                     found.append((data[pos + 9] | data[pos + 10] << 8, pos + MESSAGE_HEAD, nxt))
                 elif op == OP_CHANNEL:
                     self._channel(data, pos + RECORD.size, nxt)
+                elif op == OP_SCHEMA:
+                    self._schema(data, pos + RECORD.size, nxt)
                 elif op in (OP_CHUNK, OP_FOOTER):
                     if not top:
                         raise McapError(f"a record of opcode 0x{op:02x} inside a chunk")
@@ -220,18 +260,53 @@ class _Reader:
             if kept[cid] is not None:
                 kept[cid].append(data[start:end])
         seqs = {cid: self.out.sequences.get(self.channels.get(cid)) for cid in cids}
+        times = {cid: self.out.log_times.get(self.channels.get(cid)) for cid in cids}
         for cid, start, _ in found:
-            if seqs[cid] is not None:
+            if times[cid] is not None:
+                seq, log_time, publish_time = _SEQUENCE_TIMES.unpack_from(
+                    data, start - MESSAGE_HEAD + 11)
+                times[cid].append(log_time)
+                self.out.publish_times[self.channels[cid]].append(publish_time)
+                if seqs[cid] is not None:
+                    seqs[cid].append(seq)
+            elif seqs[cid] is not None:
                 seqs[cid].append(_SEQUENCE.unpack_from(data, start - MESSAGE_HEAD + 11)[0])
 
     def _channel(self, data, pos, end):
         """Register the Channel record whose content is data[pos:end]."""
         try:
-            cid, _, n = struct.unpack_from('<HHI', data, pos)
-            if pos + 8 + n > end:
+            cid, sid, n = struct.unpack_from('<HHI', data, pos)
+            at = pos + 8 + n
+            (m,) = struct.unpack_from('<I', data, at)
+            if at + 4 + m > end:
                 raise ValueError
-            topic = data[pos + 8:pos + 8 + n].decode()
+            topic = data[pos + 8:at].decode()
+            encoding = data[at + 4:at + 4 + m].decode()
         except (struct.error, ValueError):
             raise McapError("a corrupt channel record") from None
+        self._register(cid, topic, Channel(encoding, *self._schemas.get(sid, (None,) * 3)))
+
+    def _schema(self, data, pos, end):
+        """Register the Schema record whose content is data[pos:end]."""
+        try:
+            sid, n = struct.unpack_from('<HI', data, pos)
+            name = data[pos + 6:pos + 6 + n].decode()
+            at = pos + 6 + n
+            (m,) = struct.unpack_from('<I', data, at)
+            encoding = data[at + 4:at + 4 + m].decode()
+            at += 4 + m
+            (k,) = struct.unpack_from('<I', data, at)
+            if at + 4 + k > end:
+                raise ValueError
+        except (struct.error, ValueError):
+            raise McapError("a corrupt schema record") from None
+        self._schemas[sid] = (name, encoding, bytes(data[at + 4:at + 4 + k]))
+
+    def _register(self, cid, topic, channel):
         self.channels[cid] = topic
         self.out.topics.add(topic)
+        self.out.channels[topic] = channel
+        for lists, keeps in self._wanted:
+            if keeps(topic):
+                for d in lists:
+                    d.setdefault(topic, [])

@@ -80,7 +80,8 @@ def _message_records(c):
     headers['op'], headers['length'], headers['channel'] = \
         OP_MESSAGE, lengths + MESSAGE_LENGTH, cids
     headers['sequence'] = np.array(c.sequences, np.int64) & 0xFFFFFFFF
-    headers['log_time'] = headers['publish_time'] = times
+    headers['log_time'] = times
+    headers['publish_time'] = np.array(c.publish_times, np.uint64)
     records = [None] * (2 * n)
     records[0::2] = headers.view(f'V{MESSAGE_HEAD}').tolist()     # a bytes object each
     records[1::2] = c.datas
@@ -93,6 +94,7 @@ class _Chunk:
     the chunk is written, all at once."""
     datas: list = field(default_factory=list)
     log_times: list = field(default_factory=list)
+    publish_times: list = field(default_factory=list)
     sequences: list = field(default_factory=list)
     channels: list = field(default_factory=list)    # (channel id, messages) of each add()
     size: int = 0                                   # of its records, uncompressed
@@ -149,9 +151,9 @@ class McapWriter:
         self._summary[op].append(record)
         self._write(record)
 
-    def add(self, channel_id, log_times, sequences, datas):
-        """Messages of one channel: log times (ns, ints; also their publish times), sequence
-        numbers (ints, wrapped to 32 bits), data (bytes each)."""
+    def add(self, channel_id, log_times, sequences, datas, publish_times=None):
+        """Messages of one channel: log times (ns, ints), sequence numbers (ints, wrapped to
+        32 bits), data (bytes each) and publish times (ns, ints; None: the log times)."""
         if not datas:
             return
         # only list extends here, the records are made per chunk (_write_chunk): most
@@ -162,6 +164,7 @@ class McapWriter:
             c = self._open[group] = _Chunk()
         c.datas += datas
         c.log_times += log_times
+        c.publish_times += log_times if publish_times is None else publish_times
         c.sequences += sequences
         c.channels.append((channel_id, len(datas)))
         c.size += MESSAGE_HEAD * len(datas) + sum(map(len, datas))

@@ -2,9 +2,11 @@
 
 Layout (zstd chunks; every message's log and publish time = its sim time, in ns):
   topic = the bus key below gfbench/<run-id>/ (imu, gps, truth, truth/hil, nav/state,
-          nav/sigma, nav/innovation, control, ack/<role>): every frame that crossed the
-          bus, MAVLink decoded into JSON (its fields, named as in the dialect) with a
-          jsonschema schema titled mavlink.<MESSAGE>; control documents and acks as JSON
+          nav/sigma, nav/covariance, nav/innovation, control, ack/<role>): every frame
+          that crossed the bus, MAVLink decoded into JSON (its fields, named as in the
+          dialect) with a jsonschema schema titled mavlink.<MESSAGE>; control documents and
+          acks as JSON. nav/covariance (GF_NAV_COVARIANCE): logs older than it lack
+          it, and read_run gives them covariances None
   truth/fix, gps/fix, nav/fix   foxglove.LocationFix, so Foxglove's map shows the three tracks
   gyro/...                      a gyro reference INS's streams and track, when one flew
                                 (gyro/imu, gyro/nav/state, ..., gyro/nav/fix: wire.ins_stream)
@@ -38,6 +40,7 @@ from gfbench.log.mcapwriter import McapWriter
 from gfbench.mavlink.wire import (
     INS_STREAMS,
     codec,
+    covariances_from,
     gps_from,
     innovations_from,
     ins_stream,
@@ -46,7 +49,7 @@ from gfbench.mavlink.wire import (
     truth_from,
 )
 from nav.earth import radii
-from nav.states import INS_KINDS, nav_dtype
+from nav.states import COVARIANCE_DTYPE, INS_KINDS, nav_dtype
 
 LOCATION_FIX_SCHEMA = {
     'title': 'foxglove.LocationFix', 'type': 'object',
@@ -98,7 +101,7 @@ SUMMARY_SCHEMA = {
 }
 # what read_run decodes: chunked apart from the rest (the IMU's 60 % of the messages,
 # truth/hil, the tracks, the acks), whose chunks it counts from their indexes, unread
-_NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
+_NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/covariance', 'nav/innovation')
 _READ_TOPICS = ('truth', 'gps', *(ins_stream(ins, s) for ins in INS_KINDS for s in _NAV_STREAMS),
                 'control', 'bus/malformed', 'bus/summary')
 _READ, _COUNTED = 0, 1          # chunk groups
@@ -173,7 +176,7 @@ class LogWriter:
                 raise LogError(f"{self.path}: cannot create the log: {e.strerror}") from None
         self._channels = {}
 
-    def _write(self, topic, schema, datas, times_ns, seqs=None):
+    def _write(self, topic, schema, datas, times_ns, seqs=None, publish_ns=None):
         """(No messages: a channel announced, to the tee only: the file has none empty.)"""
         if self._mcap is not None and datas:
             cid = self._channels.get(topic)
@@ -181,7 +184,8 @@ class LogWriter:
                 cid = self._channels[topic] = self._mcap.channel(
                     topic, schema['title'], json.dumps(schema).encode(),
                     _READ if topic in _READ_TOPICS else _COUNTED)
-            self._mcap.add(cid, times_ns, [0] * len(datas) if seqs is None else seqs, datas)
+            self._mcap.add(cid, times_ns, [0] * len(datas) if seqs is None else seqs, datas,
+                           publish_ns)
         if self._tee is not None:
             self._tee.write(topic, schema, datas, times_ns)
 
@@ -190,6 +194,11 @@ class LogWriter:
         each) under schema (a JSON schema with a title), at their times (ns); none: the
         channel is announced (a live viewer is told of it before its first message)."""
         self._write(topic, schema, datas, times_ns)
+
+    def recorded(self, topic, schema, datas, times_ns, seqs, publish_ns):
+        """Messages as another run log holds them (a replay's copy of its source's): their
+        data, log times, sequence numbers and publish times (ns) unchanged."""
+        self._write(topic, schema, datas, times_ns, seqs, publish_ns)
 
     def frames(self, topic, codec, records, t_s, seqs):
         """One message per frame: wire records of a mavcodec.MessageCodec, their times (s)
@@ -281,6 +290,9 @@ class InsLog:
     summary: dict | None        # from its nav's end document
     realtime: dict | None       # its latency figures in a real-time run
     bus: dict | None            # its nav's own bus counts
+    # COVARIANCE_DTYPE, one per state (NaN blocks where one was lost); None when the log has
+    # none (a log from before GF_NAV_COVARIANCE, a board that sends none): NEES diagonal only
+    covariances: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -301,6 +313,7 @@ class RunLog:
     truncated: bool             # the file ended early or has a corrupt tail
     problems: tuple[str, ...]   # what was wrong with the file or the run, for humans
     navs: dict = field(default_factory=dict)    # INS name -> InsLog, in the run's order
+    covariances: np.ndarray | None = None       # beside states, as InsLog's
 
     @property
     def ins(self):
@@ -319,18 +332,19 @@ class RunLog:
         return replace(self, meta={**self.meta, 'ins': [name]}, states=nav.states,
                        innovations=nav.innovations, nav_summary=nav.summary,
                        realtime=nav.realtime, messages={**self.messages, 'nav': nav.bus},
-                       navs={name: nav})
+                       navs={name: nav}, covariances=nav.covariances)
 
 
-_DATA_TOPICS = ('imu', 'gps', 'truth', 'truth/hil', 'nav/state', 'nav/sigma', 'nav/innovation')
+_DATA_TOPICS = ('imu', 'gps', 'truth', 'truth/hil', 'nav/state', 'nav/sigma', 'nav/covariance',
+                'nav/innovation')
 # another INS's streams: counted where the log has them, or the run says it published them
 _OTHER_INS_TOPICS = tuple(ins_stream(ins, s) for ins in INS_KINDS if ins != 'gf'
                           for s in INS_STREAMS)
 
 
-def _read(path, topics, sequences=(), required=('truth', 'nav/state', 'control')):
-    """(Contents, problems) of an MCAP run log read as far as it goes; LogError for a file
-    that is not MCAP or lacks a channel of `required`."""
+def _read(path, topics, sequences=(), required=('truth', 'nav/state', 'control'), times=()):
+    """(Contents, problems) of an MCAP run log read as far as it goes (mcapreader's
+    read_messages); LogError for a file that is not MCAP or lacks a channel of `required`."""
     path = str(path)
     try:
         with open(path, 'rb') as f:
@@ -341,7 +355,7 @@ def _read(path, topics, sequences=(), required=('truth', 'nav/state', 'control')
     except OSError as e:
         raise LogError(f"{path}: cannot open the run log: {e.strerror}") from None
     try:
-        log = read_messages(data, topics, sequences)
+        log = read_messages(data, topics, sequences, times)
     except UnsupportedCompression as e:
         raise LogError(f"{path}: cannot read its {e}") from None
     problems = []
@@ -396,7 +410,7 @@ def read_run(path):
     main = navs[inses[0]]
     return RunLog(path, start, truth, gps, log.counts[ins_stream(inses[0], 'imu')], main.states,
                   main.innovations, main.summary, messages, main.realtime, truncated,
-                  tuple(problems), navs)
+                  tuple(problems), navs, main.covariances)
 
 
 def _ins_of(path, start):
@@ -415,11 +429,13 @@ def _ins_log(path, log, ins, start, end, problems):
         problems.append(f"{path}: the run flew the {ins} INS, and the log has no "
                         f"{name['nav/state']} channel")
     n_sensors = start['n_sensors'] if ins == 'gf' else 6
-    return InsLog(_states(_wire(path, log, name['nav/state']), _wire(path, log, name['nav/sigma']),
-                          n_sensors, problems),
-                  innovations_from(_wire(path, log, name['nav/innovation'])),
+    states, seqs = _states(_wire(path, log, name['nav/state']),
+                           _wire(path, log, name['nav/sigma']), n_sensors, problems)
+    return InsLog(states, innovations_from(_wire(path, log, name['nav/innovation'])),
                   end['summary'] if end else None, end.get('realtime') if end else None,
-                  end.get('bus') if end else None)
+                  end.get('bus') if end else None,
+                  _covariances(_wire(path, log, name['nav/covariance']), states, seqs,
+                               name['nav/covariance'], problems))
 
 
 @dataclass(frozen=True)
@@ -433,21 +449,30 @@ class RecordedStreams:
                                 # count of frames, the others' own seq field)
     truncated: bool
     problems: tuple[str, ...]
+    recorded: object = None     # the mcapreader.Contents of read_streams' `recorded` topics
 
 
 INPUT_STREAMS = ('imu', 'gps', 'truth', 'truth/hil')
 
 
-def read_streams(path, streams=INPUT_STREAMS):
+def read_streams(path, streams=INPUT_STREAMS, recorded=None):
     """RecordedStreams of a run log (what replaying it needs), which may lack any stream
-    but its control documents; LogError as read_run otherwise."""
+    but its control documents; LogError as read_run otherwise. recorded: a predicate of
+    the topics whose messages to keep as the log holds them as well (data, sequence
+    numbers, times, channel: RecordedStreams.recorded)."""
     path = str(path)
-    log, problems = _read(path, (*streams, 'control'), streams, required=('control',))
+    wanted = {*streams, 'control'}
+    keep = wanted if recorded is None else lambda topic: topic in wanted or recorded(topic)
+    log, problems = _read(path, keep, streams if recorded is None else keep,
+                          required=('control',), times=recorded or ())
+    for topic in wanted:        # (a predicate gets lists for the channels the log has)
+        log.data.setdefault(topic, [])
+        log.sequences.setdefault(topic, [])
     docs = _json(path, log, 'control')
     return RecordedStreams(path, _start(path, docs), docs,
                            {s: _wire(path, log, s) for s in streams},
                            {s: log.sequences[s] for s in streams}, bool(problems),
-                           tuple(problems))
+                           tuple(problems), log if recorded else None)
 
 
 def _json(path, log, topic):
@@ -468,7 +493,8 @@ def _wire(path, log, stream):
 
 
 def _states(state, sigma, n_sensors, problems):
-    """nav_dtype records of the logged GF_NAV_STATE / GF_NAV_SIGMA pairs, by seq."""
+    """(nav_dtype records of the logged GF_NAV_STATE / GF_NAV_SIGMA pairs, their seqs), by
+    seq."""
     sigma_at = {seq: j for j, seq in enumerate(sigma['seq'].tolist())}
     pairs = []
     for i, seq in enumerate(state['seq'].tolist()):
@@ -478,10 +504,28 @@ def _states(state, sigma, n_sensors, problems):
         else:
             pairs.append((seq, i, j))
     if not pairs:
-        return np.zeros(0, nav_dtype(n_sensors))
+        return np.zeros(0, nav_dtype(n_sensors)), []
     pairs.sort()
-    _, i, j = (list(column) for column in zip(*pairs))
-    return nav_from(state[i], sigma[j])
+    seqs, i, j = (list(column) for column in zip(*pairs))
+    return nav_from(state[i], sigma[j]), seqs
+
+
+def _covariances(records, states, seqs, topic, problems):
+    """The COVARIANCE_DTYPE records of the states of these seqs, from the logged
+    GF_NAV_COVARIANCE records (by seq); None if there are none at all. A state whose record
+    is missing gets NaN blocks (its full-block NEES is then NaN), and a problem says so."""
+    if not len(records):
+        return None
+    at = {seq: k for k, seq in enumerate(records['seq'].tolist())}
+    index = np.array([at.get(seq, -1) for seq in seqs], int)
+    found = index >= 0
+    out = np.full(len(seqs), np.nan, COVARIANCE_DTYPE)
+    out[found] = covariances_from(records[index[found]])
+    out['t_s'][~found] = states['t_s'][~found]
+    if not found.all():
+        problems.append(f"{topic}: {int((~found).sum())} of {len(seqs)} nav states have no "
+                        "covariance record: their full-block NEES is NaN")
+    return out
 
 
 def _messages(path, log, ends, summaries, problems, main_nav='nav'):

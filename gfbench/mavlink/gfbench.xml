@@ -5,7 +5,7 @@
      sequence number counting from 0, so receivers detect lost or reordered messages.
      Values the filter needs bit-exact (accelerometer outputs, the nav solution, its sigmas
      and innovations) are doubles: float32 would cost 0.1 ug on an accelerometer, enough
-     to ruin the attitude of a gyro-free INS. Ids 54000-54004 are used by no dialect that
+     to ruin the attitude of a gyro-free INS. Ids 54000-54005 are used by no dialect that
      pymavlink ships. Frames and units follow the nav package conventions (SI, NED, q_nb). -->
 <mavlink>
   <include>common.xml</include>
@@ -67,6 +67,15 @@
       <field type="double[21]" name="s_upper">Innovation covariance S, upper triangle row by row</field>
       <field type="double" name="nis">Normalised innovation squared</field>
       <field type="uint8_t" name="accepted">1 when the fix passed the gate and was applied</field>
+    </message>
+    <message id="54005" name="GF_NAV_COVARIANCE">
+      <description>The covariance blocks of the GF_NAV_STATE with the same seq (nav.states.COVARIANCE_DTYPE): of position, velocity, attitude and rate, each 3x3 block's upper triangle row by row (11 12 13 22 23 33); no cross-covariances between blocks.</description>
+      <field type="double" name="t_s" units="s">Sim time of the solution</field>
+      <field type="uint32_t" name="seq">Sequence number: that of the matching GF_NAV_STATE</field>
+      <field type="double[6]" name="cov_r_ned" units="m^2">Position error in metres north, east, down</field>
+      <field type="double[6]" name="cov_v">NED velocity (m^2/s^2)</field>
+      <field type="double[6]" name="cov_eps">Attitude error in n (rad^2)</field>
+      <field type="double[6]" name="cov_omega">Body rate (rad^2/s^2)</field>
     </message>
   </messages>
 </mavlink>

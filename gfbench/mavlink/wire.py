@@ -11,6 +11,7 @@ Stream -> message (the dialect: gfbench.mavlink.dialect):
   nav/state       GF_NAV_STATE         doubles
   nav/sigma       GF_NAV_SIGMA         doubles (with nav/state: the whole nav_dtype record)
   nav/innovation  GF_NAV_INNOVATION    doubles; S as its upper triangle
+  nav/covariance  GF_NAV_COVARIANCE    doubles: the COVARIANCE_DTYPE record beside each state
 
 One bus sample is a batch of whole frames of its stream. *_records() turn our records into
 wire records (gfbench.mavlink.codec); the inverse functions turn them back, from frames
@@ -27,12 +28,12 @@ from bench.records import GPS_DTYPE, TRUTH_DTYPE
 from gfbench.mavlink.codec import MalformedFrame, MessageCodec, split_frames
 from gfbench.mavlink.dialect import dialect
 from nav.sensor_spec import G0
-from nav.states import INNOVATION_DTYPE, INS_KINDS, nav_dtype
+from nav.states import COVARIANCE_BLOCKS, COVARIANCE_DTYPE, INNOVATION_DTYPE, INS_KINDS, nav_dtype
 
 MAX_SENSORS = 12                    # array length of GF_IMU.accel and of the nav bias fields
 # an INS's own streams: its IMU's samples and its solution
 INS_STREAMS = {'imu': 'GF_IMU', 'nav/state': 'GF_NAV_STATE', 'nav/sigma': 'GF_NAV_SIGMA',
-               'nav/innovation': 'GF_NAV_INNOVATION'}
+               'nav/innovation': 'GF_NAV_INNOVATION', 'nav/covariance': 'GF_NAV_COVARIANCE'}
 
 
 def ins_stream(ins, stream):
@@ -285,6 +286,24 @@ def nav_from(state, sigma):
         out[name] = sigma[name]
     out['bias'], out['sigma_bias'] = state['bias'][:, :m], sigma['sigma_bias'][:, :m]
     out['aligning'] = state['aligning'] != 0
+    return out
+
+
+def covariance_records(seq0, covariances):
+    """GF_NAV_COVARIANCE records of COVARIANCE_DTYPE records, seqs from seq0 (those of the
+    nav states they go with)."""
+    out = codec('nav/covariance').empty(len(covariances))
+    for name in ('t_s', *COVARIANCE_BLOCKS):
+        out[name] = covariances[name]
+    out['seq'] = np.arange(seq0, seq0 + len(covariances))
+    return out
+
+
+def covariances_from(records):
+    """COVARIANCE_DTYPE records of GF_NAV_COVARIANCE records (their seqs: records['seq'])."""
+    out = np.zeros(len(records), COVARIANCE_DTYPE)
+    for name in COVARIANCE_DTYPE.names:
+        out[name] = records[name]
     return out
 
 

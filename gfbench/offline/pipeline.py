@@ -79,6 +79,7 @@ class NavResult:
     states: np.ndarray
     innovations: np.ndarray
     summary: dict
+    covariances: np.ndarray | None = None   # COVARIANCE_DTYPE, one per state (None: none)
 
 
 _TRUTH_CACHE = {}
@@ -320,4 +321,5 @@ def _navigate(runner, run, imu=None):
             runner.on_imu(item[1], item[2])
         else:
             runner.on_gps(item[1])
-    return NavResult(*runner.results())
+    f = runner.filter
+    return NavResult(*runner.results(), None if f is None else f.covariances.copy())

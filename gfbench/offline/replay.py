@@ -1,31 +1,52 @@
 """`gfbench replay LOG.mcap`: the nav re-run on a log's recorded sensors, without JSBSim or a bus.
 
 The log's IMU, GPS and start document go through the nav process's own logic
-(procs.navproc.NavFeed, which restores the bench's order from gps_before), and a new log
-is written the recorder's way (procs.recorder.Recording): the original truth and sensor
-streams, the bench's documents, and the new nav. With nothing changed, the new nav output
-is the recorded one bit for bit: a bus run's, or a board's that runs this filter. A
-changed filter (--filter, --config, or the code itself) is then tried on exactly the
-inputs the recorded nav saw. A truncated log is replayed as far as it goes, and said so.
+(procs.navproc.NavFeed, which restores the bench's order from gps_before), and the new log
+is written the recorder's way (procs.recorder.Recording) for what the replay computes:
+every replayed INS's streams and what derives from them (its track, errors, poses; the
+events), the documents and the bus summary. Every other channel of the source (truth,
+sensors, their tracks and poses: copied()) is copied as recorded, its messages' data,
+times and sequence numbers unchanged, not decoded and encoded again. Recording still gets
+every recorded record (its bus counts, the truth the errors are taken against), in the
+bench's order a stretch of sim time at a time, so a nav state's truth is there before it.
+With nothing changed, the new log is the recorded one on every channel but the bus's acks:
+a bus run's, or a board's that runs this filter. A changed filter (--filter, --config, or
+the code itself) is then tried on exactly the inputs the recorded nav saw. A truncated log
+is copied as far as it goes and replayed as far as its inputs are whole, and said so.
 `gfbench review OLD NEW` overlays the two. See docs/scoring.md.
 """
 import json
+import math
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from gfbench.bus import rundocs
 from gfbench.cli.args import ins_list
 from gfbench.cli.errors import guarded
 from gfbench.eval.score import format_text, score
-from gfbench.log.runlog import INPUT_STREAMS, LogError, LogWriter, read_run, read_streams
-from gfbench.mavlink.wire import Encoder, codec, ins_stream
-from gfbench.procs.navproc import NAV_STREAMS, NavFeed
+from gfbench.log.foxglove import EVENTS
+from gfbench.log.runlog import INPUT_STREAMS, LogError, LogWriter, ns, read_run, read_streams
+from gfbench.mavlink.wire import codec, ins_stream, times_s
+from gfbench.procs.navproc import NavFeed
 from gfbench.procs.recorder import Recording, log_path
 from nav.config import MODES
 from nav.states import INS_KINDS
 
-IMU_BATCH = 1000        # IMU samples per NavFeed call: any size gives the same output
+IMU_BATCH = 1000        # IMU samples per stretch of the replay: any size gives the same output
+# what the replay writes itself: every INS's nav topics ('nav/...', 'gyro/nav/...': its
+# streams, track, errors and poses), the events, the documents and the bus summary; a bus
+# run's acks and malformed samples are its bus's, not the replay's
+_OWN = ('control', EVENTS, 'bus/summary', 'bus/malformed')
+_OWN_PREFIXES = ('ack/', *(ins_stream(ins, 'nav/') for ins in INS_KINDS))
+
+
+def copied(topic):
+    """Whether a replay copies the source's channel of this topic as recorded: all but the
+    ones it writes itself (above)."""
+    return topic not in _OWN and not topic.startswith(_OWN_PREFIXES)
 
 
 @dataclass(frozen=True)
@@ -43,10 +64,11 @@ def replay(source, out=None, mode=None, config_file=None, log=lambda text: None,
     the log holds). LogError for a log that cannot be replayed."""
     imu_streams = {name: ins_stream(name, 'imu') for name in INS_KINDS}
     rec = read_streams(source, (*INPUT_STREAMS, *(s for s in imu_streams.values()
-                                                  if s not in INPUT_STREAMS)))
-    records, seqs = _complete(rec, imu_streams.values())
+                                                  if s not in INPUT_STREAMS)), copied)
+    records, seqs = rec.records, rec.sequences
+    fed = _complete(rec, imu_streams.values())
     flown = rundocs.RunStart.from_document(rec.start).ins
-    held = [name for name in INS_KINDS if len(records[imu_streams[name]])]
+    held = [name for name in INS_KINDS if fed[imu_streams[name]]]
     ins = ins or tuple(name for name in flown if name in held)
     lacking = [name for name in ins if name not in held]
     if lacking or not ins:
@@ -60,6 +82,8 @@ def replay(source, out=None, mode=None, config_file=None, log=lambda text: None,
                        "replay could not be scored")
     if mode is not None and mode not in MODES:
         raise ValueError(f"filter mode {mode!r}: expected one of {', '.join(MODES)}")
+    copies = [_Copy(source, topic, rec.recorded) for topic in sorted(rec.recorded.data)
+              if copied(topic) and rec.recorded.data[topic]]
     start = dict(rec.start, ins=list(ins), **({'filter': mode} if mode else {}))
     bench_docs = [d for d in rec.docs if d['role'] == 'bench' and d is not rec.start]
     bench_end = next((d for d in bench_docs if d['type'] == 'end'), None)
@@ -67,25 +91,25 @@ def replay(source, out=None, mode=None, config_file=None, log=lambda text: None,
                     f"{start['run_id']}-replay")
     writer = LogWriter(path)
     try:
-        recording = Recording(writer, lambda n, t_s, done: None, log, left=frozenset)
-        encoders = {ins_stream(name, s): Encoder(ins_stream(name, s))
-                    for name in ins for s in NAV_STREAMS}
-        navs = [NavFeed(lambda stream, out: recording.handle(stream,
-                                                             encoders[stream].frames(out)),
+        recording = Recording(_Without(writer, {c.topic for c in copies}),
+                              lambda n, t_s, done: None, log, left=frozenset)
+        navs = [NavFeed(lambda stream, out: recording.frames(stream, out, ()),
                         lambda n, t_s: None, log, config_file, name) for name in ins]
-        _feed('control', [rundocs.encode(start)], recording, navs)
-        for stream in ('truth', 'truth/hil'):           # for the new log only
-            _feed(stream, _batches(records[stream], seqs[stream], stream), recording, [])
-        _feed('gps', _batches(records['gps'], seqs['gps'], 'gps'), recording, navs)
-        # every recorded IMU stream goes into the new log; each INS's nav takes its own
-        for name, stream in imu_streams.items():
-            _feed(stream, _batches(records[stream], seqs[stream], stream), recording,
-                  [nav for nav in navs if nav.ins == name], 'imu')
+        control = rundocs.encode(start)
+        recording.handle('control', control)
+        for nav in navs:
+            nav.handle('control', control)
+        inputs = _Inputs(records, seqs, fed, imu_streams.values(), recording, navs)
+        main = records[imu_streams[ins[0]]]['t_s']
+        for t_s in (*main[IMU_BATCH - 1::IMU_BATCH].tolist(), math.inf):
+            for copy in copies:
+                copy.until(writer, t_s)
+            inputs.until(t_s)
         # a truncated log may lack the bench's end: the navs then end on what they have
-        last = records[imu_streams[ins[0]]]['t_s'][-1]
+        main_fed = fed[imu_streams[ins[0]]]
         end = rundocs.encode(bench_end or rundocs.end_document(
-            'bench', start['run_id'], float(last), {s: len(records[s]) for s in records
-                                                    if len(records[s])}))
+            'bench', start['run_id'], float(main[main_fed - 1]),
+            {s: fed.get(s, len(records[s])) for s in records if fed.get(s, len(records[s]))}))
         nav_ends = []
         for nav in navs:
             nav.handle('control', end)
@@ -100,41 +124,111 @@ def replay(source, out=None, mode=None, config_file=None, log=lambda text: None,
     return Replay(path, str(source), rec.truncated, rec.problems)
 
 
-def _feed(stream, payloads, recording, navs, as_name=None):
-    """Each payload of a stream to the new log and to the navs (which know it as as_name:
-    an INS's IMU stream is its nav's 'imu')."""
-    for payload in payloads:
-        recording.handle(stream, payload)
-        for nav in navs:
-            nav.handle(as_name or stream, payload)
-
-
 def _complete(rec, imu_streams):
-    """The recorded streams' records and sequence numbers, as far as the inputs are whole:
-    a truncated log's streams end at different times (each its own chunks), and an IMU
-    sample that needs a fix beyond the last recorded one would go ahead without it, which
-    the recorded nav did not do."""
-    records, seqs = dict(rec.records), dict(rec.sequences)
-    if rec.truncated:
-        fixes = (max(seqs['gps']) + 1) if seqs['gps'] else 0
-        for s in imu_streams:
-            n = int((records[s]['gps_before'] <= fixes).sum())     # never decreasing
-            records[s], seqs[s] = records[s][:n], seqs[s][:n]
-    return records, seqs
+    """How many of each IMU stream's recorded samples the navs get: as far as the inputs are
+    whole. A truncated log's streams end at different times (each its own chunks), and an
+    IMU sample that needs a fix beyond the last recorded one would go ahead without it,
+    which the recorded nav did not do."""
+    fixes = (max(rec.sequences['gps']) + 1) if rec.sequences['gps'] else 0
+    # (gps_before never falls along a stream: those samples are its first ones)
+    return {s: int((rec.records[s]['gps_before'] <= fixes).sum()) if rec.truncated
+            else len(rec.records[s]) for s in imu_streams}
 
 
-def _batches(records, seqs, stream):
-    """Bus samples of a recorded stream: IMU_BATCH samples, or a frame each. A HIL message
-    has no seq field of its own: its receivers count it by its MAVLink header's seq, which
-    gets the recorded one."""
-    encoder = Encoder(stream)
-    if 'seq' in codec(stream).fieldnames:
-        for lo in range(0, len(records), IMU_BATCH):
-            yield encoder.frames(records[lo:lo + IMU_BATCH])
-        return
-    for i, seq in enumerate(seqs):
-        encoder.seq = seq % 256
-        yield encoder.frames(records[i:i + 1])
+class _Inputs:
+    """The recorded streams handed to the recording and the navs a stretch of sim time at a
+    time, in the bench's order: the fixes the stretch's IMU samples need (each a bus sample
+    of its own), the truth, each IMU's samples (to its INS's nav as far as they are whole:
+    fed)."""
+
+    def __init__(self, records, seqs, fed, imu_streams, recording, navs):
+        self.records, self.seqs, self.fed = records, seqs, fed
+        self.recording, self.navs = recording, navs
+        self.imu = tuple(imu_streams)
+        self.done = dict.fromkeys(records, 0)
+        # where a stretch ends in each stream: its times (the fixes' indices) as they grow,
+        # so a late record goes with those before it; and the fixes an IMU stream's samples
+        # need so far
+        self.reach = {s: np.maximum.accumulate(np.asarray(times_s(r, codec(s)), float))
+                      for s, r in records.items() if s != 'gps'}
+        self.reach['gps'] = np.maximum.accumulate(np.asarray(seqs['gps'], np.int64))
+        self.need = {s: np.maximum.accumulate(records[s]['gps_before']) for s in self.imu}
+
+    def until(self, t_s):
+        """Hand over every record up to sim time t_s (inf: all that are left); t_s grows
+        from one call to the next."""
+        ends = {s: self._end(s, t_s) for s in ('truth', 'truth/hil', *self.imu)}
+        need = max((int(self.need[s][ends[s] - 1]) for s in self.imu if ends[s]), default=0)
+        fixes = len(self.reach['gps']) if t_s == math.inf else \
+            int(np.searchsorted(self.reach['gps'], need))
+        for i in range(self.done['gps'], fixes):
+            self._give('gps', i, i + 1, self.navs)
+        self.done['gps'] = fixes
+        for s, end in ends.items():
+            self._give(s, self.done[s], end,
+                       [nav for nav in self.navs if ins_stream(nav.ins, 'imu') == s])
+            self.done[s] = end
+
+    def _end(self, stream, t_s):
+        reach = self.reach[stream]
+        return len(reach) if t_s == math.inf else int(np.searchsorted(reach, t_s, 'right'))
+
+    def _give(self, stream, lo, hi, navs):
+        if hi <= lo:
+            return
+        records = self.records[stream][lo:hi]
+        header_seqs = [q % 256 for q in self.seqs[stream][lo:hi]]
+        self.recording.frames(stream, records, header_seqs)
+        name = 'gps' if stream == 'gps' else 'imu'
+        whole = min(hi, self.fed.get(stream, hi)) - lo
+        for nav in navs if whole > 0 else ():
+            nav.frames(name, records[:whole], header_seqs[:whole])
+
+
+class _Copy:
+    """One channel of the source, copied as recorded a stretch of log time at a time."""
+
+    def __init__(self, source, topic, contents):
+        channel = contents.channels[topic]
+        if (channel.message_encoding, channel.schema_encoding) != ('json', 'jsonschema'):
+            raise LogError(f"{source}: channel {topic} has {channel.message_encoding} messages "
+                           f"and a {channel.schema_encoding} schema: a run log's are json and "
+                           "jsonschema")
+        self.topic, self.schema = topic, json.loads(channel.schema)
+        self.datas, self.seqs = contents.data[topic], contents.sequences[topic]
+        self.log_ns, self.publish_ns = contents.log_times[topic], contents.publish_times[topic]
+        # a late message goes with those before it
+        self.reach = np.maximum.accumulate(np.array(self.log_ns, np.uint64))
+        self.done = 0
+
+    def until(self, writer, t_s):
+        end = len(self.datas) if t_s == math.inf else \
+            int(np.searchsorted(self.reach, ns(t_s), 'right'))
+        if end > self.done:
+            part = slice(self.done, end)
+            writer.recorded(self.topic, self.schema, self.datas[part], self.log_ns[part],
+                            self.seqs[part], self.publish_ns[part])
+            self.done = end
+
+
+def _unless_copied(method):
+    def write(self, topic, *args):
+        if topic not in self.copied:
+            getattr(self.writer, method)(topic, *args)
+    return write
+
+
+class _Without:
+    """The new log's LogWriter as the recording writes into it: without the channels copied
+    from the source (the copies are there already)."""
+
+    def __init__(self, writer, copied):
+        self.writer, self.copied = writer, copied
+
+    frames, locations, messages = map(_unless_copied, ('frames', 'locations', 'messages'))
+
+    def __getattr__(self, name):
+        return getattr(self.writer, name)
 
 
 # -- the command ---------------------------------------------------------------------------

@@ -28,7 +28,8 @@ def runlog_from_offline(run, res, mode, ins='gf', gyro_grade=DEFAULT_GYRO_GRADE)
     no_bus = dict.fromkeys(('published', 'received', 'lost', 'malformed'), 0)
     return RunLog(OFFLINE_PATH, meta, run.truth, run.gps, len(run.imu), res.states,
                   res.innovations, res.summary, no_bus, None, False, (),
-                  {ins: InsLog(res.states, res.innovations, res.summary, None, None)})
+                  {ins: InsLog(res.states, res.innovations, res.summary, None, None,
+                               res.covariances)}, res.covariances)
 
 
 def run_offline(profile, seed, grade=None, mode=None, ins=('gf',),

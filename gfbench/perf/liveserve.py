@@ -11,6 +11,7 @@ percent within a minute. See docs/performance.md and docs/mcap.md.
 """
 import io
 import json
+import shutil
 import statistics
 import subprocess
 import sys
@@ -48,15 +49,19 @@ def _fly(profile, out, port=None, stall=False):
 def measure(profile, rounds=ROUNDS):
     """{kind: {'wall_s': [...], 'record_cpu_s': [...]}} for 'plain', 'foxglove' (no
     viewer) and 'stalled' (a viewer subscribed to everything, reading nothing), and the
-    path of a plain run's log (kept for the writers' row)."""
+    path of a plain run's log (kept for the writers' row; the others are removed: 20 MB
+    each)."""
     out = {kind: {'wall_s': [], 'record_cpu_s': []} for kind in ('plain', 'foxglove', 'stalled')}
     tmp = Path(tempfile.mkdtemp(prefix='gfbench-live-'))
     for r in range(rounds):
         for kind in out:
             port = None if kind == 'plain' else check_free('127.0.0.1', 0)
-            wall, cpu = _fly(profile, tmp / f'{kind}{r}.mcap', port, kind == 'stalled')
+            log = tmp / f'{kind}{r}.mcap'
+            wall, cpu = _fly(profile, log, port, kind == 'stalled')
             out[kind]['wall_s'].append(wall)
             out[kind]['record_cpu_s'].append(cpu)
+            if log.name != 'plain0.mcap':
+                log.unlink()
     return out, tmp / 'plain0.mcap'
 
 
@@ -98,9 +103,11 @@ def writers_cpu(path):
         channel.log(data, t)
     theirs.close()
     foxglove_s = time.process_time() - t0
+    sizes = {f'{name}_bytes': (tmp / f'{file}.mcap').stat().st_size
+             for name, file in (('gfbench', 'ours'), ('foxglove', 'foxglove'))}
+    shutil.rmtree(tmp)
     return {'messages': len(messages), 'gfbench_s': gfbench_s, 'foxglove_s': foxglove_s,
-            'gfbench_bytes': (tmp / 'ours.mcap').stat().st_size,
-            'foxglove_bytes': (tmp / 'foxglove.mcap').stat().st_size}
+            **sizes}
 
 
 def live_serving(profile):
@@ -119,6 +126,7 @@ def live_serving(profile):
                 f"(medians of {ROUNDS}: " + ', '.join(f'{w:.1f}' for w in m[kind]['wall_s']) +
                 " s)", f"target <= +{100 * TARGET:.0f} %")
     w = writers_cpu(log)
+    shutil.rmtree(log.parent)
     return [row('foxglove', 'no viewer'), row('stalled', 'a stalled viewer'),
             ("MCAP writer, a run's messages",
              f"ours {w['gfbench_s']:.2f} s CPU ({w['gfbench_bytes'] / 1e6:.1f} MB) for "

@@ -4,8 +4,9 @@ the nav of one INS of the run (--ins: the GF-INS's, or the gyro INS's on the ref
 IMU's GF_IMU frames of six values), on that INS's streams and role (wire.ins_stream).
 
 It declares the nav's liveliness token once ready (flow.Presence), forwards the run's imu
-and gps frames in bus order, and publishes every GF_NAV_STATE, GF_NAV_SIGMA and
-GF_NAV_INNOVATION frame the board sends, one frame per bus sample, as received; other
+and gps frames in bus order, and publishes every GF_NAV_STATE, GF_NAV_SIGMA,
+GF_NAV_COVARIANCE and GF_NAV_INNOVATION frame the board sends (wire.INS_STREAMS' nav
+messages), one frame per bus sample, as received; other
 messages are counted and ignored. It acks the IMU samples the board's outputs cover (an
 output stamped t_s covers every sample up to t_s; flow.Acker), forwards at most
 --board-window samples beyond them, and ends on a board silent for --timeout (BoardSilent).

@@ -24,7 +24,10 @@ DEFAULT_HOST, DEFAULT_PORT = '127.0.0.1', 8765
 DEFAULT_ADDRESS = f'{DEFAULT_HOST}:{DEFAULT_PORT}'
 # per client: ~0.1 s of a lockstep run's messages, ~25 s of a real-time run's
 MESSAGE_BACKLOG = 4096
-CLOSE_WAIT_S = 0.5             # for the viewers to be told the server closes
+# for the viewers to be told the server closes: a reading viewer takes its close frame
+# within ~10 ms (measured on a loaded machine); a stalled one never, and the wait is the
+# whole of what a stalled viewer costs a run (fly waits for the recorder to exit)
+CLOSE_WAIT_S = 0.1
 
 
 class LiveError(OSError):
@@ -111,7 +114,8 @@ class LiveServer:
     def close(self):
         """Stop serving; waits at most CLOSE_WAIT_S: foxglove-sdk's stop() waits for every
         viewer to take its close frame, for ever for one that has stalled (measured), and
-        the run's end must not wait for it."""
+        the run's end must not wait for it (a viewer still behind then loses the tail of
+        its backlog; the connection drops when the process exits)."""
         stopping = threading.Thread(target=self._server.stop, daemon=True,
                                     name='foxglove-stop')
         stopping.start()

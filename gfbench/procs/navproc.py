@@ -27,6 +27,7 @@ from gfbench.bus.session import Inbox, declare_publisher
 from gfbench.mavlink.wire import (
     Encoder,
     MalformedFrame,
+    covariance_records,
     decode,
     gps_from,
     innovation_records,
@@ -48,7 +49,8 @@ from nav.runner import NavRunner, warm_up_ins
 from nav.states import INNOVATION_DTYPE, INS_KINDS
 
 ROLE = 'nav'        # the GF-INS's; another INS's: nav_role(ins)
-NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')    # an INS's: ins_stream(ins, ..)
+# an INS's: ins_stream(ins, ..)
+NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/covariance', 'nav/innovation')
 QUIET_S = 1.0       # after the bench's end document: how long to wait for stragglers
 STALL_S = 2.0       # nothing arriving while samples are held: their missing fix is lost
 
@@ -134,6 +136,11 @@ class NavFeed:
         records, seqs, errors = decode(payload, name)
         for e in errors:
             self.health.bad(name, e)
+        self.frames(name, records, seqs)
+
+    def frames(self, name, records, seqs):
+        """Decoded frames of 'imu' or 'gps' (seqs: their MAVLink header seqs), once the start
+        document has come: as handle() has them (a replay hands over its recorded records so)."""
         if name == 'imu':
             m = self.runner.array.size
             wrong = records['count'] != m
@@ -214,8 +221,10 @@ class NavFeed:
         n, name = self.published, self.streams
         if n[name['nav/state']] < len(f.states):
             seq = n[name['nav/state']]
-            for stream, records in zip((name['nav/state'], name['nav/sigma']),
-                                       nav_records(seq, f.states[seq:])):
+            for stream, records in zip((name['nav/state'], name['nav/sigma'],
+                                        name['nav/covariance']),
+                                       (*nav_records(seq, f.states[seq:]),
+                                        covariance_records(seq, f.covariances[seq:]))):
                 self.publish(stream, records)
                 n[stream] += len(records)
         if n[name['nav/innovation']] < len(f.innovations):

@@ -92,8 +92,13 @@ class Recording:
         for e in errors:
             self.health.bad(topic, e)
             self.out.malformed(topic, e, payload, self.t_s)
-        if not len(records):
-            return
+        if len(records):
+            self.frames(topic, records, header_seqs)
+
+    def frames(self, topic, records, header_seqs):
+        """Decoded frames of a stream (header_seqs: their MAVLink header seqs), as handle()
+        has them: counted, logged, tracked, derived from, acked (a replay hands over its
+        recorded records so)."""
         c = codec(topic)
         if 'seq' in c.fieldnames:
             seqs = records['seq'].tolist()

@@ -52,6 +52,7 @@ def test_two_runs_share_a_router_without_crosstalk(router, short_profile, tmp_pa
         # each run's nav saw its own bench only: its output is its own offline result,
         # bit for bit (two runs at once, one router)
         assert log.states.tobytes() == res.states.tobytes(), seed
+        assert log.covariances.tobytes() == res.covariances.tobytes(), seed
         assert log.innovations['nu'].tobytes() == res.innovations['nu'].tobytes()
         assert nav_end['summary'] == json.loads(rundocs.encode(res.summary))
         # nothing lost, nothing malformed, every count as published

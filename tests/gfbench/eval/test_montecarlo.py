@@ -27,9 +27,13 @@ def check_consistency(doc):
     for key, c in doc['channels'].items():
         lo, hi = RATIO[GROUP.get(key, 'other')]
         assert lo <= c['ratio'] <= hi, (key, c)
-    for block, a in doc['anees'].items():
-        lo, hi = ANEES['position' if block == 'position' else 'other']
-        assert lo * a['dof'] <= a['time_mean'] <= hi * a['dof'], (block, a)
+    # the ANEES with the full 3 x 3 blocks, and the diagonal one beside it: for a filter
+    # consistent within these bounds both are (either has the mean dof, correlated or not)
+    assert doc['nees_kind'] == 'full' and set(doc['anees']) == set(doc['anees_diagonal'])
+    for anees in (doc['anees'], doc['anees_diagonal']):
+        for block, a in anees.items():
+            lo, hi = ANEES['position' if block == 'position' else 'other']
+            assert lo * a['dof'] <= a['time_mean'] <= hi * a['dof'], (block, a)
 
 
 def test_montecarlo_command(tmp_path, capsys):

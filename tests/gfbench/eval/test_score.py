@@ -14,12 +14,13 @@ import pytest
 
 from bench.profile import DEFAULT_PROFILE, load_profile
 from gfbench.cli import main as cli
-from gfbench.eval.score import DIVERGENCE_S, SETTLE_AIR_START_S, score
+from gfbench.eval.score import DIVERGENCE_S, SETTLE_AIR_START_S, format_text, score
 from gfbench.log.runlog import LogWriter, RunLog, read_run
 from helpers import offline_run, write_log
 from nav import earth
 from nav.rotation import quat_from_rotvec, quat_mul
-from nav.states import INNOVATION_DTYPE, nav_dtype
+from nav.states import COVARIANCE_BLOCKS, COVARIANCE_DTYPE, INNOVATION_DTYPE, UPPER3, nav_dtype
+from nav.stats import chi2_ppf
 
 P1 = math.erf(1 / math.sqrt(2))
 # the synthetic errors' 1-sigma per channel: north, east, down (m), vN, vE, vD (m/s),
@@ -40,15 +41,28 @@ def mcap(real, tmp_path_factory):
     return write_log(tmp_path_factory.mktemp('score') / 'run.mcap', run, res, log.meta['filter'])
 
 
-def synthetic(log, seed=7, inflate=None, on_ground=True):
+# every block's correlation for the full-block NEES: |rho| = 0.9 between each pair, the
+# third axis of the opposite sign (the signs must survive the position's N, E, D scaling);
+# its eigenvalues are 1 + 2 rho, 1 - rho, 1 - rho
+RHO = 0.9
+CORRELATION = np.array([[1.0, RHO, -RHO], [RHO, 1.0, -RHO], [-RHO, -RHO, 1.0]])
+
+
+def synthetic(log, seed=7, inflate=None, on_ground=True, correlation=None):
     """The run's truth at 10 Hz as a nav solution with N(0, SIGMA^2) errors, built here
-    with the WGS-84 radii independently of the scorer; inflate = (t0, t1, factor)."""
+    with the WGS-84 radii independently of the scorer; inflate = (t0, t1, factor). With a
+    correlation matrix, each block's errors are N(0, D R D) (D: its SIGMA), and that
+    covariance is recorded with them."""
     rng = np.random.default_rng(seed)
     T = log.truth[::10].copy()
     if not on_ground:
         T['on_ground'] = False
     n = len(T)
-    e = rng.normal(size=(n, 12)) * SIGMA
+    e = rng.normal(size=(n, 12))
+    if correlation is not None:
+        L = np.linalg.cholesky(correlation)
+        e = np.hstack([e[:, k:k + 3] @ L.T for k in range(0, 12, 3)])
+    e *= SIGMA
     if inflate:
         t0, t1, factor = inflate
         e[(T['t_s'] >= t0) & (T['t_s'] < t1)] *= factor
@@ -69,8 +83,15 @@ def synthetic(log, seed=7, inflate=None, on_ground=True):
     S['sigma_v'], S['sigma_eps'], S['sigma_omega'] = SIGMA[3:6], SIGMA[6:9], SIGMA[9:12]
     summary = {'fixes': 0, 'rejected': 0, 'nis_mean': None, 'diverged': False,
                'diverged_at_s': None, 'divergence_reason': None}
+    cov = None
+    if correlation is not None:
+        cov = np.zeros(n, COVARIANCE_DTYPE)
+        cov['t_s'] = T['t_s']
+        for k, name in enumerate(COVARIANCE_BLOCKS):
+            D = np.diag(SIGMA[3 * k:3 * k + 3])
+            cov[name] = (D @ correlation @ D)[UPPER3]
     return RunLog('<synthetic>', log.meta, T, log.gps, 0, S, np.zeros(0, INNOVATION_DTYPE),
-                  summary, log.messages, None, False, ())
+                  summary, log.messages, None, False, (), covariances=cov)
 
 
 def binomial_slack(p, n, z=5.0):
@@ -100,6 +121,38 @@ def test_known_gaussian_errors_are_scored_consistent(real):
         report_sigma = math.degrees(sigma) if key.endswith('_deg') else sigma
         assert abs(doc['rms'][key] / report_sigma - 1) < 5 / math.sqrt(2 * n), key
     assert not doc['diverged'] and doc['nees_kind'] == 'diagonal'
+
+
+def test_full_block_nees_of_correlated_errors_is_chi2_and_the_diagonal_one_is_not(real):
+    """Each block's errors drawn from N(0, D R D) (D the record's sigmas, R CORRELATION)
+    and that covariance recorded: the full-block NEES e^T P^-1 e is chi^2(3) whatever R, so
+    its mean is 3 to within 5 standard errors 5 sqrt(2 * 3 / n) (n ~ 7600 settled samples:
+    +-0.14) and 95 % of the samples are inside its 95 % band (5 binomial sd: +-1.3 %). The
+    diagonal NEES, sum (e_i / sigma_i)^2 = u^T R u = sum_k lambda_k chi^2(1) over R's
+    eigenvalues (2.8, 0.1, 0.1), is unbiased in the mean (E (e_i / sigma_i)^2 = 1 whatever
+    R: 3 to within 5 sqrt(2 sum lambda^2 / n), its variance 15.7 against chi^2(3)'s 6), but
+    biased low in the typical sample: most of its mass is below chi^2(3)'s and its tail
+    longer, so far fewer samples are inside the band, the fraction of sum lambda_k u_k^2
+    (here drawn apart from the scorer, 1e6 seeded samples: ~0.82) to 5 binomial sd."""
+    doc = score(synthetic(real[2], correlation=CORRELATION))
+    n = doc['samples']['settled']
+    assert n > 5000 and doc['nees_kind'] == 'full'
+    lam = np.linalg.eigvalsh(CORRELATION)
+    u = np.random.default_rng(11).normal(size=(1_000_000, 3))
+    lo, hi = chi2_ppf(0.025, 3), chi2_ppf(0.975, 3)
+    q = (u * u) @ lam
+    p_diagonal = float(((q >= lo) & (q <= hi)).mean())
+    assert p_diagonal < 0.85           # the case this test is about: far from 0.95
+    for block in ('position', 'velocity', 'attitude', 'omega'):
+        full, diagonal = doc['nees'][block], doc['nees_diagonal'][block]
+        assert abs(full['mean'] - 3) < 5 * math.sqrt(2 * 3 / n), block
+        assert abs(full['inside_band95'] - 0.95) < binomial_slack(0.95, n), block
+        assert abs(diagonal['mean'] - 3) < 5 * math.sqrt(2 * np.sum(lam ** 2) / n), block
+        assert abs(diagonal['inside_band95'] - p_diagonal) < binomial_slack(p_diagonal, n), block
+    # the headline is the full blocks' combined figure (9 dof: the sum of three chi^2(3),
+    # independent here); its kind is said in the text too
+    assert doc['nees_dof'] == 9 and abs(doc['nees_mean'] - 9) < 5 * math.sqrt(2 * 9 / n)
+    assert 'NEES attitude (3 dof, full 3x3 blocks)' in format_text(doc)
 
 
 def test_euler_errors_follow_from_eps(real):
@@ -200,6 +253,22 @@ def test_mcap_log_scores_like_the_offline_run(real, mcap):
         {k: v for k, v in common(a).items() if k != 'by_ins'}
     m = a['messages']
     assert m['published'] == m['received'] > 0 and m['lost'] == m['malformed'] == 0
+
+
+def test_a_log_without_covariances_scores_with_diagonal_nees_and_says_so(real, mcap, tmp_path):
+    """A log from before the nav's covariance records (no nav/covariance channel) still
+    loads and scores: its NEES is the diagonal one, the same figures as those beside the
+    full-block ones of the log that has them, and the document and the text say why."""
+    run, res, log = real
+    old = read_run(write_log(tmp_path / 'old.mcap', run, res, log.meta['filter'],
+                             covariance=False))
+    assert old.covariances is None and not old.problems
+    doc, new = score(old), score(read_run(mcap))
+    assert new['nees_kind'] == 'full' and doc['nees_kind'] == 'diagonal'
+    assert doc['nees'] == doc['nees_diagonal'] == new['nees_diagonal']
+    assert doc['nees_mean'] == new['nees_diagonal']['combined']['mean']
+    assert 'no nav/covariance' in doc['nees_basis']
+    assert 'diagonal NEES only' in format_text(doc)
 
 
 def test_truncated_mcap_is_scored_as_far_as_it_goes(mcap, tmp_path, capsys):

@@ -20,7 +20,7 @@ from mcap.records import Channel, Chunk, Message, MessageIndex
 from mcap.stream_reader import StreamReader, get_chunk_data_stream
 from mcap.writer import CompressionType, Writer
 
-from gfbench.log import mcapwriter
+from gfbench.log import mcapreader, mcapwriter
 from gfbench.log.mcapreader import UnsupportedCompression, read_messages
 from gfbench.log.mcapwriter import McapWriter
 from helpers import checkout_env
@@ -181,6 +181,39 @@ def test_read_messages_reads_what_was_written(written):
         assert log.data == {t: [d for _, _, d in want[t]] for t in wanted}
         # the others counted too; with ('a', 'e') group 1's chunks from their indexes
         assert log.counts == {t: len(m) for t, m in want.items()}
+
+
+def test_a_predicate_keeps_its_topics_with_their_times_and_channels(tmp_path):
+    """Messages with publish times of their own (a replay copies a log's messages with
+    theirs) read back as the mcap library reads them, with topics, sequence numbers and
+    times asked for by a predicate; and each channel's schema."""
+    batches = random_batches(200)
+    path = tmp_path / 'times.mcap'
+    w = McapWriter(path, 'test')
+    cids = {t: w.channel(t, SCHEMAS[t], f'schema of {SCHEMAS[t]}'.encode(), GROUPS[t])
+            for t in TOPICS}
+    written = defaultdict(list)
+    for topic, times, seqs, datas in batches:
+        publish = RNG.integers(0, 10**12, len(times)).tolist()
+        w.add(cids[topic], times, seqs, datas, publish)
+        written[topic] += [(t, p, s & 0xFFFFFFFF, d)
+                           for t, p, s, d in zip(times, publish, seqs, datas)]
+    w.close()
+    with open(path, 'rb') as f:
+        library = defaultdict(list)
+        for _, channel, m in make_reader(f).iter_messages(log_time_order=False):
+            library[channel.topic].append((m.log_time, m.publish_time, m.sequence, m.data))
+    assert library == written
+    keeps = lambda topic: topic != 'b/c'     # noqa: E731
+    log = read_messages(path.read_bytes(), keeps, keeps, keeps)
+    assert set(log.data) == set(log.log_times) == set(TOPICS) - {'b/c'}
+    for t in log.data:
+        assert list(zip(log.log_times[t], log.publish_times[t], log.sequences[t],
+                        log.data[t])) == written[t], t
+    assert log.counts['b/c'] == len(written['b/c'])
+    assert log.channels == {t: mcapreader.Channel('json', SCHEMAS[t], 'jsonschema',
+                                                  f'schema of {SCHEMAS[t]}'.encode())
+                            for t in TOPICS}
 
 
 def test_chunks_of_topics_not_asked_for_are_not_read(written):

@@ -1,18 +1,23 @@
 """gfbench replay: the nav re-run on a log's recorded sensors, into a new log."""
+import io
 import json
 
 import pytest
 from mcap.reader import make_reader
 
 from gfbench.cli.main import main
+from gfbench.log.mcapreader import read_messages
 from gfbench.log.runlog import LogError, read_run
-from gfbench.offline.replay import replay
+from gfbench.offline.replay import copied, replay
 from gfbench.procs.fly import FlyOptions, fly
 from helpers import offline_run, write_log
 from nav.config import DEFAULTS_FILE
 
-NAV_TOPICS = ('nav/state', 'nav/sigma', 'nav/innovation', 'nav/fix')
-INPUT_TOPICS = ('imu', 'gps', 'truth', 'truth/hil', 'truth/fix', 'gps/fix')
+# the replay's own: the nav's streams, what derives from them, the documents; the inputs,
+# their tracks and the truth's poses are copied
+NAV_TOPICS = ('nav/state', 'nav/sigma', 'nav/covariance', 'nav/innovation', 'nav/fix',
+              'nav/error', 'nav/pose', 'events', 'control', 'bus/summary')
+INPUT_TOPICS = ('imu', 'gps', 'truth', 'truth/hil', 'truth/fix', 'gps/fix', 'truth/pose')
 
 
 @pytest.fixture(scope='module')
@@ -24,25 +29,33 @@ def bus_run(short_profile, tmp_path_factory):
 
 
 def messages(path):
-    """topic -> [(log time, sequence, data)], as the mcap package reads them (CRCs checked)."""
-    out = {}
+    """topic -> [(log time, publish time, sequence, data)] in log time order, and topic ->
+    (schema name, schema, message encoding), as the mcap package reads them (CRCs
+    checked)."""
+    out, channels = {}, {}
     with open(path, 'rb') as f:
-        for _, channel, m in make_reader(f).iter_messages():
-            out.setdefault(channel.topic, []).append((m.log_time, m.sequence, m.data))
-    return out
+        for schema, channel, m in make_reader(f).iter_messages():
+            out.setdefault(channel.topic, []).append((m.log_time, m.publish_time, m.sequence,
+                                                      m.data))
+            channels[channel.topic] = (schema.name, schema.data, channel.message_encoding)
+    return out, channels
 
 
 def test_a_replay_with_nothing_changed_is_the_recorded_run_bit_for_bit(bus_run, tmp_path):
     result = replay(bus_run, tmp_path / 'new.mcap')
-    old, new = messages(bus_run), messages(result.path)
+    (old, old_channels), (new, new_channels) = messages(bus_run), messages(result.path)
     # the nav applies the bench's order (gps_before) whatever order its inputs come in,
     # and the same inputs make the same doubles: the same messages, times and sequence
-    # numbers as the nav process published over the bus
-    for topic in NAV_TOPICS + INPUT_TOPICS:
+    # numbers as the nav process published over the bus; the same derived from them (the
+    # truth of every state there before it, as in the recorder); the inputs copied as
+    # recorded; the same documents (the nav's end: what it consumed, published, its
+    # summary) and bus counts. Only the bus's acks are not the replay's.
+    assert set(new) == set(old) - {'ack/nav', 'ack/record'}
+    assert set(NAV_TOPICS + INPUT_TOPICS) <= set(new)
+    for topic in new:
         assert new[topic] == old[topic], topic
-    # and the nav's end document says the same (what it consumed, published, its summary)
-    ends = [[json.loads(d) for _, _, d in log['control']] for log in (old, new)]
-    assert ends[0] == ends[1]
+        assert new_channels[topic] == old_channels[topic], topic
+    assert not any(map(copied, NAV_TOPICS)) and all(map(copied, INPUT_TOPICS))
     assert not result.truncated and not result.problems
 
 
@@ -73,26 +86,36 @@ def test_a_replay_takes_another_nav_config(bus_run, tmp_path):
         .states.tobytes() != old
 
 
-def cut_after_every_stream(path, streams=('imu', 'gps', 'truth')):
+def cut_after_every_stream(path, streams=('imu', 'gps', 'truth'), imu_ahead=False):
     """Where to cut a log so that every stream has a chunk before the cut, some IMU chunk
-    comes after it, and the tail is corrupt: the recorder's chunks (one group of channels
-    each, closed by size or by time) fall differently in every run, so a fixed fraction of
-    the file may hold no GPS, or all of the IMU."""
-    with open(path, 'rb') as f:
-        summary = make_reader(f).get_summary()
+    comes after it, and the tail is corrupt (imu_ahead: and IMU samples before the cut
+    need a fix that is after it): the recorder's chunks (one group of channels each, closed
+    by size or by time) fall differently in every run, so a fixed fraction of the file may
+    hold no GPS, or all of the IMU."""
+    data = path.read_bytes()
+    summary = make_reader(io.BytesIO(data)).get_summary()
     topic = {c.id: c.topic for c in summary.channels.values()}
     chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
     holds = [{topic[cid] for cid in c.message_index_offsets} for c in chunks]
     for i, c in enumerate(chunks):
-        if set(streams) <= set().union(*holds[:i + 1]) and any('imu' in h for h in holds[i + 1:]):
-            # 10 bytes into the record after this chunk's message indexes
-            return c.chunk_start_offset + c.chunk_length + c.message_index_length + 10
-    raise AssertionError(f"{path}: no chunk has all of {streams} before it and IMU after")
+        # 10 bytes into the record after this chunk's message indexes
+        cut = c.chunk_start_offset + c.chunk_length + c.message_index_length + 10
+        if set(streams) <= set().union(*holds[:i + 1]) and \
+                any('imu' in h for h in holds[i + 1:]) and not (imu_ahead and fixes_whole(
+                    read_messages(data[:cut], ('imu', 'gps')))):
+            return cut
+    raise AssertionError(f"{path}: no chunk has all of {streams} before it and IMU after"
+                         + (", with IMU samples ahead of the fixes" if imu_ahead else ""))
+
+
+def fixes_whole(contents):
+    """Whether every IMU sample read has the fixes it needs (its gps_before) read too."""
+    return json.loads(contents.data['imu'][-1])['gps_before'] <= len(contents.data['gps'])
 
 
 def test_a_truncated_log_is_replayed_as_far_as_it_goes(bus_run, tmp_path):
     cut = tmp_path / 'cut.mcap'
-    cut.write_bytes(bus_run.read_bytes()[:cut_after_every_stream(bus_run)])
+    cut.write_bytes(bus_run.read_bytes()[:cut_after_every_stream(bus_run, imu_ahead=True)])
     result = replay(cut, tmp_path / 'from-cut.mcap')
     assert result.truncated and any('read as far as it goes' in p for p in result.problems)
     old, new = read_run(bus_run), read_run(result.path)
@@ -100,6 +123,16 @@ def test_a_truncated_log_is_replayed_as_far_as_it_goes(bus_run, tmp_path):
     # of the inputs is the first part of the recorded output, bit for bit
     assert 0 < len(new.states) < len(old.states)
     assert new.states.tobytes() == old.states[:len(new.states)].tobytes()
+    # what the cut log holds of the copied channels is in the new log as it was: all of
+    # it, IMU samples that need a fix beyond the last one included (the nav has none)
+    readable = read_messages(cut.read_bytes(), copied, copied, copied)
+    new_messages, _ = messages(result.path)
+    for topic, datas in readable.data.items():
+        assert [m[3] for m in new_messages.get(topic, [])] == \
+            [d for _, d in sorted(zip(readable.log_times[topic], datas),
+                                  key=lambda m: m[0])], topic
+    assert not fixes_whole(readable)
+    assert new.messages['nav']['streams']['imu']['received'] < len(readable.data['imu'])
 
 
 def test_what_cannot_be_replayed_is_refused_naming_the_file(tmp_path):

@@ -48,7 +48,7 @@ from nav.states import INS_KINDS, nav_dtype
 
 QUIET = lambda text: None   # noqa: E731 (the processes' logs are not under test here)
 KEY = hashlib.sha256(b'gfbench bridge test key').digest()
-NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')
+NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/covariance', 'nav/innovation')
 ZEROS = [0.0] * 12
 
 
@@ -292,6 +292,7 @@ def test_a_board_in_the_nav_role_round_trips_a_run(router, short_profile, tmp_pa
     # the board's nav, through the bridge and the recorder, is the offline nav bit for bit:
     # every sample reached it in order, and every output came back
     assert log.states.tobytes() == res.states.tobytes()
+    assert log.covariances.tobytes() == res.covariances.tobytes()
     for name in ('t_s', 'nu', 'nis', 'accepted'):
         assert log.innovations[name].tobytes() == res.innovations[name].tobytes(), name
     # bench -> bridge -> board: every imu and gps frame the bench published was forwarded,
@@ -325,6 +326,7 @@ def test_a_board_in_the_nav_role_round_trips_a_run(router, short_profile, tmp_pa
     # what the board saw, in the order it applied them
     again = read_run(replay(path, tmp_path / 'replayed.mcap').path)
     assert again.ins == (ins,) and again.states.tobytes() == log.states.tobytes()
+    assert again.covariances.tobytes() == log.covariances.tobytes()
     assert again.innovations['nis'].tobytes() == log.innovations['nis'].tobytes()
     assert score(log)['divergence']['filter']['diverged'] is None
 
@@ -389,7 +391,8 @@ def test_signed_frames_are_verified_and_the_bridge_signs_its_own(router):
     rejected = doc['bridge']['rejected']
     assert {k: v for k, v in rejected.items() if v} == {'unsigned': 1, 'bad_signature': 2,
                                                         'old_timestamp': 1}
-    assert doc['published'] == {'nav/state': 1, 'nav/sigma': 1, 'nav/innovation': 0}
+    assert doc['published'] == {'nav/state': 1, 'nav/sigma': 1, 'nav/covariance': 0,
+                                'nav/innovation': 0}
     # the ack counts what the genuine output covers: samples 0 and 1 (t <= 0.01 s)
     assert doc['consumed'] == 2 and acks[-1] == {'imu': 2, 't_s': 0.01, 'done': True}
     assert doc['bridge']['uncovered_imu'] == 1 and doc['summary'] is None

@@ -65,6 +65,7 @@ def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):
         # the nav's output does not depend on timing: the same (profile, seed) gives the
         # same doubles, and the same as the offline pipeline
         assert log.states.tobytes() == res.states.tobytes()
+        assert log.covariances.tobytes() == res.covariances.tobytes()
         assert log.innovations['nu'].tobytes() == res.innovations['nu'].tobytes()
         assert log.innovations['nis'].tobytes() == res.innovations['nis'].tobytes()
         assert log.nav_summary['fixes'] == res.summary['fixes']
@@ -77,6 +78,7 @@ def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):
     assert len(log.gps) == s['gps']['published'] == 90
     assert len(log.truth) == s['truth']['published'] == 901
     assert len(log.states) == s['nav/state']['published'] == len(res.states)
+    assert s['nav/covariance']['published'] == s['nav/covariance']['received'] == len(res.states)
     assert len(log.innovations) == s['nav/innovation']['published'] == len(res.innovations)
     assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
     assert not log.truncated and log.problems == ()
@@ -98,6 +100,7 @@ def test_both_inses_fly_one_run_each_as_offline_and_score_side_by_side(short_pro
     assert log.states.tobytes() == res.states.tobytes()
     gyro = navigate(run, cfg, 'gyro', 'tactical')
     assert log.for_ins('gyro').states.tobytes() == gyro.states.tobytes()
+    assert log.for_ins('gyro').covariances.tobytes() == gyro.covariances.tobytes()
     assert log.for_ins('gyro').innovations['nis'].tobytes() == gyro.innovations['nis'].tobytes()
     s = log.messages['streams']
     assert s['gyro/imu']['published'] == s['imu']['published'] == 9001
