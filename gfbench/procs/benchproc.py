@@ -40,7 +40,7 @@ from gfbench.procs.process import (
     run_process,
     stderr_log,
 )
-from gfbench.procs.realtime import Pacer
+from gfbench.procs.realtime import Pacer, off_the_clock, on_the_clock
 from nav.config import MODES
 from nav.states import INS_KINDS
 
@@ -52,10 +52,12 @@ DEFAULT_TRUTH_RATE_HZ = 10.0    # the nav's output rate: every nav state has its
 # subscriber tens of microseconds, whatever its size; fewer, larger ones are what keeps
 # `fly` near JSBSim's own speed (make bench).
 BATCH_TRUTH_INTERVALS = 5
-# Samples per piece of the flight in real time: the bench makes a piece between two paced
-# samples, which are late by the time it takes (2000, the lockstep size: up to 130 ms;
-# 100: a few ms).
-REALTIME_PIECE_SAMPLES = 100
+# Real time: the bench flies all it may hold (FLY_AHEAD_SAMPLES) before the first sample is
+# due; a longer flight's next pieces are made in the gaps between samples (Pacer.wait's
+# idle), in pieces of this many samples: a piece made when a sample is due makes it late by
+# what the piece takes (on a loaded machine 0.25 s of flight: 2-5 ms, 1 s: 12-30 ms; 20 s:
+# 130 ms; docs/realtime.md).
+REALTIME_PIECE_SAMPLES = 25
 # How far the bench flies ahead of what its consumers have taken (then it waits): enough for
 # their start-up (~1 s, ~30,000 samples at JSBSim's pace), bounded in memory (~10 MB).
 FLY_AHEAD_SAMPLES = 30_000
@@ -135,12 +137,17 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
         while not credits.consumers_here() and flight.fly():
             pass
         credits.wait_for_consumers(log=log)
+        while opts.realtime and flight.fly():
+            pass
         doc = rundocs.start_document(keys.run_id, sensors, cfg.mode, every, opts.window,
                                      roles, opts.ins)
         pacer = Pacer(doc['t_s']) if opts.realtime else None
         if pacer:
             doc['realtime'] = pacer.document()
         control_pub.put(rundocs.encode(doc))
+        if pacer:
+            log(f"real time: {flight._samples_ahead} IMU samples made before the first is due; "
+                f"pacing under {on_the_clock()}")
         t_end = None
         for name, records, due_s in bus_batches(iter(flight), every, batch,
                                                 paced=pacer is not None):
@@ -153,8 +160,10 @@ def publish_run(session, keys, profile, opts: BenchOptions, log=stderr_log('benc
                 credits.wait(k)
                 t_end = float(records['t_s'][-1])
             if pacer:
-                pacer.wait(due_s)
+                pacer.wait(due_s, idle=flight.fly)
             out.send(name, records)
+        if pacer:
+            off_the_clock()
         control_pub.put(rundocs.encode(rundocs.end_document('bench', keys.run_id, t_end,
                                                             out.counts)))
         credits.wait_done()

@@ -40,6 +40,7 @@ from gfbench.perf.budget import BUDGET
 from gfbench.procs.benchproc import DEFAULT_TRUTH_RATE_HZ, truth_every
 from gfbench.procs.launch import Forker, release, spawn
 from gfbench.procs.live import check_free, how_to_connect, spelled, ws_url
+from gfbench.procs.realtime import normal_scheduling, prioritise, zenoh_threads
 from gfbench.procs.recorder import log_path
 from gfbench.procs.relay import ground_station
 from gfbench.procs.supervise import Child, Watch, hold_interrupts, stop_all
@@ -136,6 +137,7 @@ def fly(opts: FlyOptions, err=None):
     argvs = {role: _argv(role, profile, opts, keys, endpoints, mcap) for role in order}
     progress = Progress(err, opts)
     children, router, forker = [], None, None
+    router_threads = set()              # in real time: the router's, under SCHED_FIFO
     held = {}                           # the interrupt handlers while stopping: fly's own
     try:
         forker = Forker() if Forker.usable() else None
@@ -166,6 +168,10 @@ def fly(opts: FlyOptions, err=None):
                                                        _child_env(), _nice(role, opts))))
                 children[i].read(watch)
                 progress.line(f"{role} started (pid {children[i].pid})")
+            if opts.realtime and router is not None:
+                # the router's threads are on the latency path; this one stays normal
+                router_threads = zenoh_threads()
+                progress.line(f"real time: the router under {prioritise(router_threads)}")
             try:
                 failure = watch.supervise(children)
             except KeyboardInterrupt:
@@ -179,6 +185,7 @@ def fly(opts: FlyOptions, err=None):
         stop_all(children)
         if router is not None:
             router.close()
+        normal_scheduling(router_threads)
         for sig, handler in held.items():
             signal.signal(sig, handler)
     pids = {c.role: c.pid for c in children}

@@ -43,7 +43,7 @@ from gfbench.procs.process import (
     run_process,
     stderr_log,
 )
-from gfbench.procs.realtime import Deadlines, summary_line
+from gfbench.procs.realtime import Deadlines, off_the_clock, on_the_clock, summary_line
 from nav.gyro_imu import GyroImu
 from nav.runner import NavRunner, warm_up_ins
 from nav.states import INNOVATION_DTYPE, INS_KINDS
@@ -123,7 +123,8 @@ class NavFeed:
         self.runner = NavRunner(cfg, imu, profile.imu.rate_hz, start.start_of(self.ins))
         self.gps_context = start.gps_context
         if d.get('realtime'):
-            self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
+            self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz,
+                                       scheduling=on_the_clock())
         what = (f"the gyro INS ({d['gyro_grade']} gyros, {d['grade']} accelerometers)"
                 if self.ins == 'gyro' else f"the GF-INS ({d['grade']} sensors)")
         self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {what}, "
@@ -242,6 +243,8 @@ class NavFeed:
 
     def finish(self):
         """Feed whatever is still held; the nav's end document."""
+        if self.deadlines:
+            off_the_clock()
         if self.runner is None:
             raise rundocs.ControlError("the run ended before its start document arrived")
         if self.bench_end is None:
