@@ -10,6 +10,7 @@ from bench.profile import DEFAULT_PROFILE, load_profile
 from bench.truth import bare_stepping_s
 from gfbench.perf.flytime import fly_wall_time
 from gfbench.perf.liveserve import live_serving
+from gfbench.perf.realtime_bench import realtime_latency
 
 # Baselines measured on this kind of machine (2 cores), from /work/shared/FACTS.md.
 FILTER_BASELINES = ("plain per-step numpy 18-state GF-INS ~5,800 steps/s; "
@@ -97,10 +98,12 @@ def sweep_throughput(profile, runs=12):
              "ideal 100 %", "target >= 90 %")]
 
 
-def replay_speed(profile):
+def replay_speed(profile, rounds=3):
     """gfbench replay of a run log against the bare filter on the same samples plus reading
-    the log's streams (issue 16: replay costs no more than those two)."""
+    the log's streams (issue 16: a replay takes less than those two), taking turns, rounds
+    times: medians (the machine's speed drifts within a minute)."""
     import io
+    import statistics
     import tempfile
     from pathlib import Path
 
@@ -113,24 +116,30 @@ def replay_speed(profile):
         result = fly(FlyOptions(profile.path, 1, out=log, progress=False), err=io.StringIO())
         if not result.ok:
             return [("replay", f"not measured: fly failed ({result.failure})", "", "")]
-        t = time.perf_counter()
-        read_streams(log)
-        read_s = time.perf_counter() - t
         cfg = nav_config(profile)
         run = simulate(profile, seed=1, cfg=cfg)
-        t = time.perf_counter()
-        navigate(run, cfg)
-        bare_s = time.perf_counter() - t
-        t = time.perf_counter()
-        replay(log, Path(tmp) / 'replayed.mcap')
-        replay_s = time.perf_counter() - t
-    return [("replay of the run's log", f"{replay_s:.1f} s (new log written)",
-             f"bare filter {bare_s:.1f} s + reading the log {read_s:.1f} s = "
-             f"{bare_s + read_s:.1f} s", "target: below that sum")]
+        navigate(run, cfg)          # warm-up: numba kernels are loaded on first use
+        times = {'read': [], 'bare': [], 'replay': []}
+        for r in range(rounds):
+            for kind, step in (('read', lambda: read_streams(log)),
+                               ('bare', lambda: navigate(run, cfg)),
+                               ('replay', lambda: replay(log, Path(tmp) / f'replayed{r}.mcap'))):
+                t = time.perf_counter()
+                step()
+                times[kind].append(time.perf_counter() - t)
+    med = {kind: statistics.median(v) for kind, v in times.items()}
+    both = med['bare'] + med['read']
+    return [("replay of the run's log",
+             f"{med['replay']:.2f} s (new log written; rounds "
+             + ', '.join(f'{t:.2f}' for t in times['replay']) + ")",
+             f"bare filter {med['bare']:.2f} s + reading the log {med['read']:.2f} s = "
+             f"{both:.2f} s (medians of {rounds})",
+             f"target: below that sum: {'met' if med['replay'] < both else 'not met'} "
+             f"({med['replay'] / both:.2f} x)")]
 
 
 BENCHMARKS = [truth_and_sensors, filter_speed, fly_wall_time, montecarlo_runs, sweep_throughput,
-              live_serving, replay_speed]
+              live_serving, replay_speed, realtime_latency]
 
 
 def run_all(profile_name=DEFAULT_PROFILE, out=print):
