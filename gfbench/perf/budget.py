@@ -17,10 +17,11 @@ wall time waits on is the one that waits least for others, in proportion to its 
 import json
 import os
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from pathlib import Path
 
 ENV = 'GFBENCH_BUDGET_DIR'
+_OFF = nullcontext()
 FLY = 'fly'             # the role fly's own figures are written under
 
 
@@ -35,11 +36,13 @@ class Budget:
     def on(self):
         return self.directory is not None
 
-    @contextmanager
     def section(self, name):
-        if self.directory is None:
-            yield
-            return
+        """A context that adds the main thread's CPU inside it to section name (off: a
+        shared no-op, a fraction of a microsecond)."""
+        return _OFF if self.directory is None else self._timed(name)
+
+    @contextmanager
+    def _timed(self, name):
         t = time.thread_time()
         try:
             yield

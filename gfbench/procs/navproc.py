@@ -36,6 +36,7 @@ from gfbench.mavlink.wire import (
     nav_role,
 )
 from gfbench.offline.pipeline import gyro_config, nav_config
+from gfbench.perf.budget import BUDGET
 from gfbench.procs.process import (
     add_process_arguments,
     exit_now,
@@ -134,7 +135,8 @@ class NavFeed:
             self._data(name, payload)
 
     def _data(self, name, payload):
-        records, seqs, errors = decode(payload, name)
+        with BUDGET.section('decode'):
+            records, seqs, errors = decode(payload, name)
         for e in errors:
             self.health.bad(name, e)
         self.frames(name, records, seqs)
@@ -196,13 +198,15 @@ class NavFeed:
             for i in range(self.next_fix, need):
                 fix = self.fixes.pop(i, None)
                 if fix is not None:
-                    runner.on_gps(fix)
+                    with BUDGET.section('filter'):
+                        runner.on_gps(fix)
                 else:
                     self.log(f"IMU sample {seq[0]} goes ahead without GPS fix {i} "
                              f"({sum(len(run[0]) for run in self.held)} samples held)")
             self.next_fix = max(self.next_fix, need)
             k = int(np.argmax(before != need)) or len(before)
-            runner.on_imu(t_s[:k], A[:k])
+            with BUDGET.section('filter'):
+                runner.on_imu(t_s[:k], A[:k])
             if self.deadlines:
                 for n, t in zip(seq[:k].tolist(), t_s[:k].tolist()):
                     self.deadlines.processed(n, t)
@@ -216,7 +220,10 @@ class NavFeed:
         self._publish_new()
 
     def _publish_new(self):
-        f = self.runner.filter
+        with BUDGET.section('publish'):
+            self._publish(self.runner.filter)
+
+    def _publish(self, f):
         if f is None:
             return
         n, name = self.published, self.streams
@@ -288,7 +295,8 @@ class NavNode:
         """Process one run from its start document to its end; returns the nav end document."""
         # numba's cached kernels take ~0.25 s to load on first use: load them while the bench
         # starts up (samples queue meanwhile), not on the run's first samples or deadlines
-        warm_up_ins(self.ins)
+        with BUDGET.section('kernels'):
+            warm_up_ins(self.ins)
         feed = NavFeed(self._publish, self._acker.progress, self.log, ins=self.ins)
         names, idle = self._names, 0.0
         while not feed.done():

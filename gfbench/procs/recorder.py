@@ -33,6 +33,7 @@ from gfbench.mavlink.wire import (
     ins_stream,
     times_s,
 )
+from gfbench.perf.budget import BUDGET
 from gfbench.procs.live import LiveServer, address_argument
 from gfbench.procs.process import (
     add_process_arguments,
@@ -88,7 +89,8 @@ class Recording:
             self.out.malformed(topic, err, payload, self.t_s)
 
     def _frames(self, topic, payload):
-        records, header_seqs, errors = decode(payload, topic)
+        with BUDGET.section('decode'):
+            records, header_seqs, errors = decode(payload, topic)
         for e in errors:
             self.health.bad(topic, e)
             self.out.malformed(topic, e, payload, self.t_s)
@@ -107,9 +109,12 @@ class Recording:
             seqs = [self.health.observe(topic, s, bits=8)[0] for s in header_seqs]
         t_s = times_s(records, c).tolist()
         self.t_s = t_s[-1]
-        self.out.frames(topic, c, records, t_s, seqs)
-        self._track(topic, records, t_s)
-        self.derived.frames(topic, records, t_s)
+        with BUDGET.section('log'):         # JSON, records, chunks, zstd
+            self.out.frames(topic, c, records, t_s, seqs)
+        with BUDGET.section('tracks'):
+            self._track(topic, records, t_s)
+        with BUDGET.section('derived'):
+            self.derived.frames(topic, records, t_s)
         if topic == 'imu':
             # one ack per batch: every sample of it is logged by now
             self.imu += len(records)
