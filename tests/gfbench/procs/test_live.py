@@ -57,12 +57,12 @@ def test_a_run_is_served_live_to_viewers_early_late_and_stalled(router, short_pr
         assert watch.wait(60) == 0, watch.stderr.read()
     finally:
         watch.kill()
-    for viewer in (early, late, watcher):
+    for name, viewer in (('early', early), ('late', late), ('watcher', watcher)):
         assert viewer.closed.wait(30)           # the server closed with the run
         assert viewer.subprotocol == 'foxglove.sdk.v1'
-        assert set(SHOWN) <= viewer.topics, set(SHOWN) - viewer.topics
+        assert set(SHOWN) <= viewer.topics, (name, set(SHOWN) - viewer.topics)
         assert all(viewer.messages[t] for t in SHOWN), \
-            {t: len(viewer.messages[t]) for t in SHOWN}
+            (name, {t: len(viewer.messages[t]) for t in SHOWN})
     # the stalled viewer (it subscribed to the IMU's and what came before, then read no
     # more) held nothing back: the run is whole
     assert 'imu' in stalled.topics
