@@ -17,9 +17,8 @@ penetration while airborne, a stall, moving during the parked alignment).
 Why averages, and how JSBSim's steps and half-step lag are handled: docs/bench.md.
 """
 import math
+import struct
 import time
-from array import array
-from operator import call
 
 import jsbsim
 import numpy as np
@@ -153,35 +152,45 @@ def _record(fdm, pilot, start, profile, n_sub, n_rec, chunk):
     """Steps the whole flight; yields (k0, rows) of up to `chunk` samples from sample k0:
     rows (n, len(_ROW)), each sample's _SAMPLED values then its interval's (_INTERVAL).
 
-    Per step only the _STEPPED values are read (a tuple of seven calls, the cheapest Python
-    can do) into a flat buffer of doubles, which numpy then takes as it is (converting lists
-    of lists cost more than the reads); the interval sums are formed per piece in numpy, in
-    the same order of operations as a per-step loop would, so the numbers do not depend on
-    the piece size."""
+    Per step only the _STEPPED values are read, per sample the _SAMPLED ones (in their
+    order), each by a call written out: JSBSim's Python module has no bulk read, and its CSV
+    output directive (C++ writing properties at 18 digits) costs ~10x more per value before
+    parsing; map(operator.call, readers) costs ~40 % more than calls written out. A step's
+    or a sample's values go straight into the bytes of their doubles (one struct.pack per
+    step or sample), joined once per piece for numpy to take as they are; an array('d') or
+    a list took as much again as the calls in converting the floats. The interval sums are
+    formed per piece in numpy, in the same order of operations as a per-step loop would, so
+    the numbers do not depend on the piece size. docs/performance.md has the figures."""
     dt = 1.0 / profile.sim_rate_hz
     run, update = fdm.run, pilot.update
     fx, fy, fz, mass, ax, ay, az = (reader(fdm, name) for name in _STEPPED)
-    sampled = [reader(fdm, name) for name in _SAMPLED]
+    (lat, lon, alt, v_n, v_e, v_d, p, q, r, p_i, q_i, r_i, phi, theta, psi, wow, alpha,
+     agl) = (reader(fdm, name) for name in _SAMPLED)
+    pack_step, pack_sample = (struct.Struct(f'={len(names)}d').pack
+                              for names in (_STEPPED, _SAMPLED))
     check = _Checks(profile, start)
-    omega = np.array([read() for read in sampled[_OMEGA_IB]])
+    omega = np.array([p_i(), q_i(), r_i()])
     k0 = 0
     while k0 < n_rec:
         n = min(chunk, n_rec - k0)
-        steps, samples = array('d'), array('d')
-        add_step, add_sample = steps.extend, samples.extend
+        steps, samples = [], []
+        add_step, add_sample = steps.append, samples.append
         for k in range(k0, k0 + n):
             for j in range((k - 1) * n_sub, k * n_sub):
                 update(j * dt)
-                add_step((fx(), fy(), fz(), mass(), ax(), ay(), az()))
+                add_step(pack_step(fx(), fy(), fz(), mass(), ax(), ay(), az()))
                 if not run():
                     raise FlightError(f"{profile.name}: t = {j * dt:.3f} s: JSBSim stopped")
-            add_sample(map(call, sampled))
-        s = np.frombuffer(samples).reshape(n, len(_SAMPLED))
+            add_sample(pack_sample(lat(), lon(), alt(), v_n(), v_e(), v_d(), p(), q(), r(),
+                                   p_i(), q_i(), r_i(), phi(), theta(), psi(), wow(), alpha(),
+                                   agl()))
+        s = np.frombuffer(b''.join(samples)).reshape(n, len(_SAMPLED))
         # NaN until filled: a column nothing fills fails the checks by its name
         rows = np.full((n, len(_ROW)), np.nan)
         rows[:, :len(_SAMPLED)] = s
         rows[:, _F_SUM], rows[:, _OMEGA_INC], rows[:, _OMEGA_PAIRS] = _interval_sums(
-            np.frombuffer(steps).reshape(n, n_sub, len(_STEPPED)), omega, s[:, _OMEGA_IB], dt)
+            np.frombuffer(b''.join(steps)).reshape(n, n_sub, len(_STEPPED)), omega,
+            s[:, _OMEGA_IB], dt)
         check(np.arange(k0, k0 + n) / profile.imu.rate_hz, rows)
         omega = s[-1, _OMEGA_IB]
         yield k0, rows

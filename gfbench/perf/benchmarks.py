@@ -7,7 +7,7 @@ so far: docs/performance.md.
 import time
 
 from bench.profile import DEFAULT_PROFILE, load_profile
-from bench.truth import bare_stepping_s
+from bench.truth import bare_flight
 from gfbench.perf.flytime import fly_wall_time
 from gfbench.perf.liveserve import live_serving
 from gfbench.perf.realtime_bench import realtime_latency
@@ -17,17 +17,30 @@ FILTER_BASELINES = ("plain per-step numpy 18-state GF-INS ~5,800 steps/s; "
                     "python-ins 15-state ~150 (covariance at IMU rate) / ~5,000 (at 1 s)")
 
 
-def truth_and_sensors(profile):
-    """Truth + sensor generation against bare JSBSim stepping, per simulated minute."""
+def truth_and_sensors(profile, rounds=3):
+    """Truth + sensor generation against bare JSBSim flying the same profile: this process's
+    CPU time (not wall: the machine is shared), the two taken in turns `rounds` times,
+    medians; 'above bare' (the median of each round's difference) is what recording the
+    truth and making the sensors add to JSBSim's own flight (issue 17)."""
+    import statistics
+
     from gfbench.offline.pipeline import clear_truth_cache, simulate
-    clear_truth_cache()
+    bare, gen = [], []
+    for _ in range(rounds):
+        clear_truth_cache()
+        t = time.process_time()
+        bare_flight(profile)
+        bare.append(time.process_time() - t)
+        t = time.process_time()
+        simulate(profile, seed=1)
+        gen.append(time.process_time() - t)
     minutes = profile.duration_s / 60
-    bare = bare_stepping_s(profile)
-    t = time.perf_counter()
-    simulate(profile, seed=1)
-    gen = time.perf_counter() - t
-    return [("truth + sensors", f"{gen / minutes:.3f} s per sim-min",
-             f"bare JSBSim {bare / minutes:.3f} s per sim-min", f"ratio {gen / bare:.2f}")]
+    b, g = statistics.median(bare), statistics.median(gen)
+    above = [x - y for x, y in zip(gen, bare)]
+    return [("truth + sensors", f"{g / minutes:.3f} s CPU per sim-min ({g:.2f} s)",
+             f"bare JSBSim {b / minutes:.3f} s per sim-min ({b:.2f} s)",
+             f"ratio {g / b:.2f}; above bare {statistics.median(above):.2f} s (rounds "
+             + ', '.join(f'{d:.2f}' for d in above) + ")")]
 
 
 def filter_speed(profile):

@@ -256,6 +256,39 @@ def test_bare_stepping_flies_the_same_flight(tmp_path):
     assert [fdm[f'velocities/{a}i-rad_sec'] for a in 'pqr'] == list(last['omega_ib_b'])
 
 
+def test_rows_hold_the_properties_jsbsim_reports(tmp_path):
+    # What the recording keeps is JSBSim's own values, bit for bit: each sample's _SAMPLED
+    # properties in their columns, and the interval sums of each step's forces over mass and
+    # rate increments, here read by name (fdm[name], not the recording's cached readers) and
+    # summed in Python floats in the recording's order (IEEE operations: the same bits). A
+    # value packed into the wrong column, or a step lost between pieces (7 samples each
+    # here), shows. Reading does not disturb the flight (test above), so both fly alike.
+    profile = air_start(tmp_path, 'reads', [(0, 'heading_deg', 30)], duration=1)
+    n_sub = round(profile.sim_rate_hz / profile.imu.rate_hz)
+    n_rec = bench_truth.n_samples(profile)
+    fdm, pilot, start = bench_truth._start(profile)
+    rows = np.concatenate([r for _, r in bench_truth._record(fdm, pilot, start, profile, n_sub,
+                                                             n_rec, chunk=7)])
+    fdm, pilot, _ = bench_truth._start(profile)
+    dt = 1.0 / profile.sim_rate_hz
+    omega = [fdm[f'velocities/{a}i-rad_sec'] for a in 'pqr']
+    samples, sums = [], []
+    for k in range(n_rec):
+        f_sum, w = [0.0] * 3, list(omega)
+        for j in range((k - 1) * n_sub, k * n_sub):
+            pilot.update(j * dt)
+            mass = fdm['inertia/mass-slugs']
+            f_sum = [s + fdm[f'forces/fb{a}-total-lbs'] / mass for s, a in zip(f_sum, 'xyz')]
+            w = [x + dt * fdm[f'accelerations/{a}idot-rad_sec2'] for x, a in zip(w, 'pqr')]
+            fdm.run()
+        samples.append([fdm[name] for name in bench_truth._SAMPLED])
+        sums.append(f_sum + [x - x0 for x, x0 in zip(w, omega)])
+        omega = [fdm[f'velocities/{a}i-rad_sec'] for a in 'pqr']
+    got = np.hstack([rows[:, :len(bench_truth._SAMPLED)], rows[:, bench_truth._F_SUM],
+                     rows[:, bench_truth._OMEGA_INC]])
+    assert got.tobytes() == np.hstack([samples, sums]).tobytes()
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize('name', SLOW)
 def test_every_other_profile_flies_its_whole_duration_consistently(name):
