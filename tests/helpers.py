@@ -11,6 +11,7 @@ truth goes out every `truth_every` IMU samples as on the bus; messages are in ti
 a recording's are, so a file cut short holds the first part of every stream.
 """
 import functools
+import json
 import os
 import re
 import subprocess
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from mcap.reader import make_reader
 
 from bench.profile import DEFAULT_PROFILE, PROFILE_DIR, load_profile
 from gfbench.bus import rundocs
@@ -42,6 +44,7 @@ from gfbench.offline import pipeline
 from gfbench.offline.pipeline import nav_config, navigate, simulate
 from gfbench.offline.runs import runlog_from_offline
 from gfbench.procs.benchproc import BENCH_STREAMS, bus_batches
+from gfbench.procs.live import run_channels
 from gfbench.procs.navproc import NavFeed
 from nav import earth
 from nav.rotation import attitude_error, euler_from_quat, mat_from_quat
@@ -418,3 +421,13 @@ def free_inertial_over_a_turn(truth, A, rate_hz, strapdown):
     e = earth.position_error_ned(ins.lat, ins.lon, ins.h, t['lat_rad'], t['lon_rad'], t['h_m'])
     att = attitude_error(mat_from_quat(ins.q_nb), mat_from_quat(t['q_nb']))
     return e, ins.v_n - t['v_n'], att
+
+
+def unannounced(path):
+    """The topics of the log at path that a live server does not announce before it
+    listens (gfbench.procs.live.run_channels), or announces under another schema."""
+    announced = {topic: json.dumps(schema).encode() for topic, schema in run_channels()}
+    with open(path, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    return {c.topic for c in summary.channels.values()
+            if announced.get(c.topic) != summary.schemas[c.schema_id].data}

@@ -274,6 +274,11 @@ def _schema_of(cls):
     return mavlink_schema(cls)
 
 
+def stream_schema(topic):
+    """The JSON schema of a bus stream's messages in the log."""
+    return _schema_of(codec(topic).cls)
+
+
 def sigma_enu_m(lat_rad, h_m, sigma_lat_rad, sigma_lon_rad, sigma_h_m):
     """East, north, up 1-sigma (m) of a position sigma in (rad, rad, m)."""
     R_N, R_M = radii(lat_rad)

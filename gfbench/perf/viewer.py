@@ -19,9 +19,10 @@ STALL_AFTER = 'imu'
 
 class Viewer:
     """A viewer of the server on (host, port), reading in a thread of its own: channels
-    (id -> as advertised), messages (topic -> [(log time ns, payload)]), closed (set when
-    the server closed the connection). A stalled one reads until it has subscribed to
-    STALL_AFTER (the run's busiest channel, advertised first thing), then no more."""
+    (id -> as advertised), messages (topic -> [(log time ns, payload)]), statuses (the
+    server's status messages), closed (set when the server closed the connection). A
+    stalled one reads until it has subscribed to STALL_AFTER (the run's busiest channel,
+    advertised first thing), then no more."""
 
     def __init__(self, port, stall=False, host='127.0.0.1'):
         self.sock = socket.socket(socket.AF_INET6 if ':' in host else socket.AF_INET)
@@ -43,6 +44,7 @@ class Viewer:
         self.channels = {}          # id -> the advertised channel
         self.messages = defaultdict(list)   # topic -> [(log time ns, payload)]
         self._subscriptions = {}
+        self.statuses = []          # the server's status messages (its complaints)
         self.closed = threading.Event()
         self._stall = stall
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -99,6 +101,8 @@ class Viewer:
                         self._send({'op': 'subscribe', 'subscriptions': new})
                         if self._stall and STALL_AFTER in self.topics:
                             return
+                    elif doc['op'] == 'status':
+                        self.statuses.append(doc.get('message'))
                 elif op == 2 and data[0] == 1:              # message data
                     sid, t_ns = struct.unpack_from('<IQ', data, 1)
                     self.messages[self._subscriptions[sid]].append((t_ns, data[13:]))

@@ -7,18 +7,37 @@ the log's topics, schemas and JSON bytes: one definition of each channel. `fly -
 serves from its recorder, which encodes them anyway (gfbench.procs.recorder);
 `gfbench watch` from a recording of its own (gfbench.procs.watch).
 
-A channel is advertised from its first message; a viewer that connects late is told of
-every channel so far and gets each from then on. A slow or vanished viewer never holds the
-run back: foxglove-sdk keeps at most MESSAGE_BACKLOG messages queued per client, dropping
-the oldest beyond, and logging on a channel never blocks; a channel no viewer subscribes
-to costs one check per batch. The subprotocol is foxglove.sdk.v1 (foxglove-sdk's, the
-successor of foxglove.websocket.v1 with the same messages), which Foxglove asks for.
+Every channel a run can have (run_channels: both INSs', whichever the run flies) is made
+before the server listens, so a viewer is told of them all as it connects, and gets each
+from its first message; one that connects late gets the run from then on. A channel made
+while a viewer is connected can be lost to it: foxglove-sdk 0.30 sends the advertisement
+before it records the channel as advertised to that viewer, and refuses ("Unknown channel
+ID") a subscription that comes back in between (seen on a loaded machine: a whole channel
+missing for one viewer). A topic outside run_channels is still made on first use.
+
+A slow or vanished viewer never holds the run back: foxglove-sdk keeps at most
+MESSAGE_BACKLOG messages queued per client, dropping the oldest beyond, and logging on a
+channel never blocks; a channel no viewer subscribes to costs one check per batch. The
+subprotocol is foxglove.sdk.v1 (foxglove-sdk's, the successor of foxglove.websocket.v1
+with the same messages), which Foxglove asks for.
 See docs/mcap.md.
 """
 import argparse
 import json
 import socket
 import threading
+
+from gfbench.log.foxglove import derived_channels
+from gfbench.log.runlog import (
+    ACK_SCHEMA,
+    CONTROL_SCHEMA,
+    LOCATION_FIX_SCHEMA,
+    MALFORMED_SCHEMA,
+    SUMMARY_SCHEMA,
+    stream_schema,
+)
+from gfbench.mavlink.wire import STREAMS, ins_stream, nav_role
+from nav.states import INS_KINDS
 
 DEFAULT_HOST, DEFAULT_PORT = '127.0.0.1', 8765
 DEFAULT_ADDRESS = f'{DEFAULT_HOST}:{DEFAULT_PORT}'
@@ -71,6 +90,20 @@ def check_free(host, port):
                         "another port, or stop what uses it") from None
 
 
+def run_channels():
+    """(topic, schema) of every channel a run's log can have, whichever INSs it flies:
+    the bus streams, the control documents and the consumers' acks (the recorder's,
+    'record', and each nav's), the LocationFix tracks, the derived channels, the
+    malformed samples and the bus summary (gfbench.log.runlog)."""
+    tracks = ('truth/fix', 'gps/fix', *(ins_stream(i, 'nav/fix') for i in INS_KINDS))
+    return (*((topic, stream_schema(topic)) for topic in STREAMS),
+            ('control', CONTROL_SCHEMA),
+            *((f'ack/{role}', ACK_SCHEMA) for role in ('record', *map(nav_role, INS_KINDS))),
+            *((topic, LOCATION_FIX_SCHEMA) for topic in tracks),
+            *derived_channels(INS_KINDS),
+            ('bus/malformed', MALFORMED_SCHEMA), ('bus/summary', SUMMARY_SCHEMA))
+
+
 def ws_url(host, port):
     return f"ws://{host}:{port}"
 
@@ -78,13 +111,17 @@ def ws_url(host, port):
 class LiveServer:
     """A foxglove-sdk WebSocket server on (host, port), fed like a log: write(topic,
     schema, datas, times_ns) with the JSON of each message (bytes) and its log time (ns);
-    a channel per topic, made from its schema (a JSON schema with a title) on first use.
-    close() stops it."""
+    a channel per topic, made from its schema (a JSON schema with a title): those of
+    channels ((topic, schema) pairs) before it listens, any other on first use. close()
+    stops it."""
 
-    def __init__(self, host=DEFAULT_HOST, port=DEFAULT_PORT, name='gfbench'):
+    def __init__(self, host=DEFAULT_HOST, port=DEFAULT_PORT, name='gfbench', channels=()):
         import foxglove  # (its compiled core only where a run is served)
         self._foxglove = foxglove
         self._context = foxglove.Context()
+        self._channels = {}
+        for topic, schema in channels:
+            self._channel(topic, schema)
         try:
             self._server = foxglove.start_server(name=name, host=host, port=port,
                                                  context=self._context,
@@ -92,19 +129,20 @@ class LiveServer:
         except RuntimeError as e:       # foxglove-sdk's own: a port in use, say
             raise LiveError(f"--foxglove {host}:{port}: cannot serve there: {e}") from None
         self.host, self.port = host, self._server.port
-        self._channels = {}
 
     @property
     def url(self):
         return ws_url(self.host, self.port)
 
+    def _channel(self, topic, schema):
+        channel = self._channels[topic] = self._foxglove.Channel(
+            topic, message_encoding='json', context=self._context,
+            schema=self._foxglove.Schema(name=schema['title'], encoding='jsonschema',
+                                         data=json.dumps(schema).encode()))
+        return channel
+
     def write(self, topic, schema, datas, times_ns):
-        channel = self._channels.get(topic)
-        if channel is None:
-            channel = self._channels[topic] = self._foxglove.Channel(
-                topic, message_encoding='json', context=self._context,
-                schema=self._foxglove.Schema(name=schema['title'], encoding='jsonschema',
-                                             data=json.dumps(schema).encode()))
+        channel = self._channels.get(topic) or self._channel(topic, schema)
         if not channel.has_sinks():         # no viewer subscribed to it: nothing to send
             return
         log = channel.base.log

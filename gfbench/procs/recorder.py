@@ -34,7 +34,7 @@ from gfbench.mavlink.wire import (
     times_s,
 )
 from gfbench.perf.budget import BUDGET
-from gfbench.procs.live import LiveServer, address_argument
+from gfbench.procs.live import LiveServer, address_argument, run_channels
 from gfbench.procs.process import (
     add_process_arguments,
     exit_now,
@@ -308,7 +308,8 @@ def run(args):
     def body(session, keys, log):
         path = log_path(args.out, keys.run_id)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tee = LiveServer(*args.foxglove, f'gfbench {keys.run_id}') if args.foxglove else None
+        tee = (LiveServer(*args.foxglove, f'gfbench {keys.run_id}', run_channels())
+               if args.foxglove else None)
         recorder = Recorder(session, keys, path, log, tee)
         log(f"recording run {keys.run_id} into {path}"
             + (f", serving it on {tee.url}" if tee else ''))

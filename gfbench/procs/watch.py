@@ -21,6 +21,7 @@ from gfbench.procs.live import (
     address,
     address_argument,
     how_to_connect,
+    run_channels,
 )
 from gfbench.procs.process import (
     EXIT_FAILED,
@@ -81,7 +82,7 @@ def run(args):
         start_lifeline()
     keys = RunKeys(args.run_id)
     try:
-        server = LiveServer(*args.foxglove, f'gfbench {keys.run_id}')
+        server = LiveServer(*args.foxglove, f'gfbench {keys.run_id}', run_channels())
     except LiveError as e:
         log(f"error: {e}")
         return EXIT_FAILED

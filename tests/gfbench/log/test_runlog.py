@@ -27,7 +27,7 @@ from gfbench.mavlink.wire import (
     truth_records,
 )
 from gfbench.procs.recorder import Recording, log_path
-from helpers import assert_same_fixes, bench_payloads, offline, published
+from helpers import assert_same_fixes, bench_payloads, offline, published, unannounced
 
 TRUTH_EVERY = 10
 N_GARBAGE = 3
@@ -121,6 +121,7 @@ def test_read_run_gives_back_what_was_recorded(recorded):
     assert m['published'] == m['received'] == sum(counts.values()) and m['lost'] == 0
     assert m['reordered'] == 0
     assert m['malformed'] == N_GARBAGE == summary['malformed_total']
+    assert unannounced(path) == set()       # a live viewer is told of each channel at once
 
 
 def test_a_recording_cut_short_never_tells_the_bench_it_is_done(bus, tmp_path):

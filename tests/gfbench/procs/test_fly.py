@@ -31,6 +31,7 @@ from helpers import (
     frame_with_id,
     nice_of,
     offline,
+    unannounced,
     wait_until,
 )
 
@@ -93,6 +94,7 @@ def test_both_inses_fly_one_run_each_as_offline_and_score_side_by_side(short_pro
     assert code == 0, stderr
     log = read_run(out)
     assert log.ins == ('gf', 'gyro') and not log.problems
+    assert unannounced(out) == set()        # a live viewer is told of each channel at once
     cfg = nav_config(short_profile)
     run, res = offline(short_profile, 1)
     # the GF-INS is the same bits as in a run without the gyro INS (the reference IMU draws

@@ -14,8 +14,8 @@ from mcap.reader import make_reader
 
 from gfbench.log.runlog import read_run
 from gfbench.perf.viewer import connect
-from gfbench.procs.live import LiveServer, address
-from helpers import Fly, checkout_env, wait_until
+from gfbench.procs.live import LiveServer, address, run_channels
+from helpers import Fly, checkout_env, unannounced, wait_until
 
 SHOWN = ('truth/fix', 'gps/fix', 'nav/fix', 'truth/pose', 'nav/pose', 'nav/error', 'events')
 
@@ -60,14 +60,17 @@ def test_a_run_is_served_live_to_viewers_early_late_and_stalled(router, short_pr
     for name, viewer in (('early', early), ('late', late), ('watcher', watcher)):
         assert viewer.closed.wait(30)           # the server closed with the run
         assert viewer.subprotocol == 'foxglove.sdk.v1'
-        assert set(SHOWN) <= viewer.topics, (name, set(SHOWN) - viewer.topics)
+        # every channel a run can have was there as it connected: none refused to it
+        assert viewer.topics == {t for t, _ in run_channels()} and not viewer.statuses, \
+            (name, viewer.statuses)
         assert all(viewer.messages[t] for t in SHOWN), \
-            (name, {t: len(viewer.messages[t]) for t in SHOWN})
+            f"{name}: {dict((t, len(viewer.messages[t])) for t in SHOWN)}; {viewer.statuses}"
     # the stalled viewer (it subscribed to the IMU's and what came before, then read no
     # more) held nothing back: the run is whole
     assert 'imu' in stalled.topics
     log = read_run(tmp_path / 'live.mcap')
     assert not log.truncated and log.problems == () and log.messages['lost'] == 0
+    assert unannounced(tmp_path / 'live.mcap') == set()
     logged, schemas = _logged(tmp_path / 'live.mcap')
     # the late one was told of every channel, and got the run from then on
     assert late.messages['nav/error'][0][0] > early.messages['nav/error'][200][0]
