@@ -21,8 +21,10 @@ model is linearised about the truth's fixed point; leaving the alignment, about 
 A model supplies what differs: `imu` (sample width, a row's specific force), `cfg`, `n`,
 `BIAS` (its bias states, one per IMU output, its last), `strapdown`, `error_model` (F, G),
 `Q`, `scale_factor_sigma` (per output), `rate_measurement`, `RATE_ERROR` (its rate-error
-states), `record_variances` and its own states' sigmas at a start and a re-alignment. Outputs
-accumulate in `states` (nav_dtype records) and `innovations` (INNOVATION_DTYPE records).
+states), `record_variances`, `RECORD_RATE` and `record_rate_variance` (the covariance
+record's rate block) and its own states' sigmas at a start and a re-alignment. Outputs
+accumulate in `states` (nav_dtype records), `covariances` (COVARIANCE_DTYPE records, one per
+state) and `innovations` (INNOVATION_DTYPE records).
 """
 import math
 from collections import deque
@@ -66,6 +68,8 @@ __all__ = ["AidedIns", "AlignmentError", "GfIns", "GfModel", "ground_start",
 class GfModel:
     """The GF-INS's parts for the engine: the accelerometer array, its strapdown, F and G
     of eq. (26)-(27), Q of eq. (28) and the 18-state layout of eq. (8)."""
+    # the covariance record's rate block (nav.output): the rate state's, as it is
+    RECORD_RATE, record_rate_variance = DW, 0.0
 
     def __init__(self, cfg, array):
         self.cfg, self.imu = cfg, array
@@ -138,7 +142,8 @@ class AidedIns:
         # the biases, a model's last states, and the scale factors after them
         self._sensor_idx = slice(self._bias_idx[0], self.n)
         self._sensor_accepted = None
-        self.log = StateLog(m, cfg.epochs_per_output, model.record_variances)
+        self.log = StateLog(m, cfg.epochs_per_output, model.record_variances,
+                            model.RECORD_RATE, model.record_rate_variance)
         self.log.write(self.ins, self.P, self.aligning)
 
     # -- inputs ------------------------------------------------------------------------
@@ -155,6 +160,11 @@ class AidedIns:
     def states(self):
         """The nav_dtype records output so far (a view: copy to keep)."""
         return self.log.records
+
+    @property
+    def covariances(self):
+        """The COVARIANCE_DTYPE records beside the states (a view: copy to keep)."""
+        return self.log.covariances
 
     @property
     def aligning(self):

@@ -11,6 +11,7 @@ truth goes out every `truth_every` IMU samples as on the bus; messages are in ti
 a recording's are, so a file cut short holds the first part of every stream.
 """
 import functools
+import json
 import os
 import re
 import subprocess
@@ -22,6 +23,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from mcap.reader import make_reader
 
 from bench.profile import DEFAULT_PROFILE, PROFILE_DIR, load_profile
 from gfbench.bus import rundocs
@@ -30,6 +32,7 @@ from gfbench.log.runlog import LogWriter
 from gfbench.mavlink.wire import (
     Encoder,
     codec,
+    covariance_records,
     gps_records,
     innovation_records,
     innovations_from,
@@ -41,6 +44,7 @@ from gfbench.offline import pipeline
 from gfbench.offline.pipeline import nav_config, navigate, simulate
 from gfbench.offline.runs import runlog_from_offline
 from gfbench.procs.benchproc import BENCH_STREAMS, bus_batches
+from gfbench.procs.live import run_channels
 from gfbench.procs.navproc import NavFeed
 from nav import earth
 from nav.rotation import attitude_error, euler_from_quat, mat_from_quat
@@ -207,7 +211,7 @@ def offline_run(seed=1, mode=None):
     return run, res, runlog_from_offline(run, res, cfg.mode)
 
 
-def _streams(run, res, truth_every):
+def _streams(run, res, truth_every, covariance):
     """(topic, wire records, t_s) of every recorded stream; seqs count from 0 in each."""
     truth = run.truth[::truth_every]
     yield 'truth', truth_records(0, truth), truth['t_s']
@@ -215,23 +219,27 @@ def _streams(run, res, truth_every):
     state, sigma = nav_records(0, res.states)
     yield 'nav/state', state, res.states['t_s']
     yield 'nav/sigma', sigma, res.states['t_s']
+    if covariance:
+        yield 'nav/covariance', covariance_records(0, res.covariances), res.states['t_s']
     yield 'nav/innovation', innovation_records(0, res.innovations), res.innovations['t_s']
 
 
-def _messages(run, res, truth_every):
+def _messages(run, res, truth_every, covariance):
     """(t_s, topic, seq, records) of every recorded frame, records a one-record batch."""
-    for topic, records, t_s in _streams(run, res, truth_every):
+    for topic, records, t_s in _streams(run, res, truth_every, covariance):
         for seq, t in enumerate(t_s.tolist()):
             yield t, topic, seq, records[seq:seq + 1]
 
 
-def write_log(path, run, res, mode, truth_every=10):
+def write_log(path, run, res, mode, truth_every=10, covariance=True):
+    """covariance=False: without the nav's covariance records, as logs older than them."""
     out = LogWriter(path)
     start = rundocs.start_document(RUN_ID, run, mode, truth_every, 64, ('nav', 'record'))
     out.document('control', start, start['t_s'])
     out.metadata('gfbench.run', start)
     published = {}
-    for t_s, topic, seq, records in sorted(_messages(run, res, truth_every), key=lambda m: m[0]):
+    for t_s, topic, seq, records in sorted(_messages(run, res, truth_every, covariance),
+                                           key=lambda m: m[0]):
         out.frames(topic, codec(topic), records, [t_s], [seq])
         published[topic] = published.get(topic, 0) + 1
     t_end = float(run.truth['t_s'][-1])
@@ -413,3 +421,13 @@ def free_inertial_over_a_turn(truth, A, rate_hz, strapdown):
     e = earth.position_error_ned(ins.lat, ins.lon, ins.h, t['lat_rad'], t['lon_rad'], t['h_m'])
     att = attitude_error(mat_from_quat(ins.q_nb), mat_from_quat(t['q_nb']))
     return e, ins.v_n - t['v_n'], att
+
+
+def unannounced(path):
+    """The topics of the log at path that a live server does not announce before it
+    listens (gfbench.procs.live.run_channels), or announces under another schema."""
+    announced = {topic: json.dumps(schema).encode() for topic, schema in run_channels()}
+    with open(path, 'rb') as f:
+        summary = make_reader(f).get_summary()
+    return {c.topic for c in summary.channels.values()
+            if announced.get(c.topic) != summary.schemas[c.schema_id].data}

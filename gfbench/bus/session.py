@@ -2,7 +2,8 @@
 
 Every run lives under gfbench/<run-id>/, so several runs share one router without crosstalk:
 
-  imu  gps  truth  truth/hil  nav/state  nav/sigma  nav/innovation   MAVLink frames (wire)
+  imu  gps  truth  truth/hil  nav/state  nav/sigma  nav/covariance  nav/innovation
+                              MAVLink frames (wire)
   control                     JSON documents: start and end of the run (rundocs)
   ack/<role>                  JSON progress of each consumer, for the bench's flow control
   alive/<role>/<zenoh id>     liveliness tokens: who is on the run, and who went away
@@ -17,12 +18,14 @@ import json
 import queue
 import re
 import socket
+import time
 from dataclasses import dataclass
 
 import zenoh
 
 from gfbench.cli.env import env, env_list
 from gfbench.mavlink.wire import STREAMS
+from gfbench.perf.budget import BUDGET
 
 MODES = ('client', 'peer', 'router')
 DEFAULT_ENDPOINT = 'tcp/127.0.0.1:7447'
@@ -190,10 +193,14 @@ class Inbox:
 
     def get(self, timeout):
         """(key, payload) of the next sample, or None after timeout seconds without one."""
+        t = time.monotonic() if BUDGET.on else None
         try:
             return self._queue.get(timeout=timeout)
         except queue.Empty:
             return None
+        finally:
+            if t is not None:
+                BUDGET.waited('input', time.monotonic() - t)
 
 
 def declare_publisher(session, key):

@@ -36,9 +36,11 @@ from gfbench.log.runlog import LogError, log_exists, read_run
 from gfbench.mavlink.dialect import ensure_generated
 from gfbench.mavlink.wire import nav_role
 from gfbench.offline.pipeline import DEFAULT_GYRO_GRADE
+from gfbench.perf.budget import BUDGET
 from gfbench.procs.benchproc import DEFAULT_TRUTH_RATE_HZ, truth_every
 from gfbench.procs.launch import Forker, release, spawn
 from gfbench.procs.live import check_free, how_to_connect, spelled, ws_url
+from gfbench.procs.realtime import normal_scheduling, prioritise, zenoh_threads
 from gfbench.procs.recorder import log_path
 from gfbench.procs.relay import ground_station
 from gfbench.procs.supervise import Child, Watch, hold_interrupts, stop_all
@@ -135,6 +137,7 @@ def fly(opts: FlyOptions, err=None):
     argvs = {role: _argv(role, profile, opts, keys, endpoints, mcap) for role in order}
     progress = Progress(err, opts)
     children, router, forker = [], None, None
+    router_threads = set()              # in real time: the router's, under SCHED_FIFO
     held = {}                           # the interrupt handlers while stopping: fly's own
     try:
         forker = Forker() if Forker.usable() else None
@@ -165,6 +168,10 @@ def fly(opts: FlyOptions, err=None):
                                                        _child_env(), _nice(role, opts))))
                 children[i].read(watch)
                 progress.line(f"{role} started (pid {children[i].pid})")
+            if opts.realtime and router is not None:
+                # the router's threads are on the latency path; this one stays normal
+                router_threads = zenoh_threads()
+                progress.line(f"real time: the router under {prioritise(router_threads)}")
             try:
                 failure = watch.supervise(children)
             except KeyboardInterrupt:
@@ -178,6 +185,7 @@ def fly(opts: FlyOptions, err=None):
         stop_all(children)
         if router is not None:
             router.close()
+        normal_scheduling(router_threads)
         for sig, handler in held.items():
             signal.signal(sig, handler)
     pids = {c.role: c.pid for c in children}
@@ -187,7 +195,8 @@ def fly(opts: FlyOptions, err=None):
     if failure:
         return FlyResult(run_id, mcap, failure, wall, pids, cpu_s=cpu, forked=forked)
     try:
-        runlog = read_run(mcap)
+        with BUDGET.section('read-back'):
+            runlog = read_run(mcap)
     except LogError as e:
         return FlyResult(run_id, mcap, f"the recorder left an unreadable log: {e}", wall, pids,
                          cpu_s=cpu, forked=forked)

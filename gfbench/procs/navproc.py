@@ -27,6 +27,7 @@ from gfbench.bus.session import Inbox, declare_publisher
 from gfbench.mavlink.wire import (
     Encoder,
     MalformedFrame,
+    covariance_records,
     decode,
     gps_from,
     innovation_records,
@@ -35,6 +36,7 @@ from gfbench.mavlink.wire import (
     nav_role,
 )
 from gfbench.offline.pipeline import gyro_config, nav_config
+from gfbench.perf.budget import BUDGET
 from gfbench.procs.process import (
     add_process_arguments,
     exit_now,
@@ -42,13 +44,14 @@ from gfbench.procs.process import (
     run_process,
     stderr_log,
 )
-from gfbench.procs.realtime import Deadlines, summary_line
+from gfbench.procs.realtime import Deadlines, off_the_clock, on_the_clock, summary_line
 from nav.gyro_imu import GyroImu
 from nav.runner import NavRunner, warm_up_ins
 from nav.states import INNOVATION_DTYPE, INS_KINDS
 
 ROLE = 'nav'        # the GF-INS's; another INS's: nav_role(ins)
-NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/innovation')    # an INS's: ins_stream(ins, ..)
+# an INS's: ins_stream(ins, ..)
+NAV_STREAMS = ('nav/state', 'nav/sigma', 'nav/covariance', 'nav/innovation')
 QUIET_S = 1.0       # after the bench's end document: how long to wait for stragglers
 STALL_S = 2.0       # nothing arriving while samples are held: their missing fix is lost
 
@@ -121,7 +124,8 @@ class NavFeed:
         self.runner = NavRunner(cfg, imu, profile.imu.rate_hz, start.start_of(self.ins))
         self.gps_context = start.gps_context
         if d.get('realtime'):
-            self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz)
+            self.deadlines = Deadlines(d['realtime'], 1.0 / profile.imu.rate_hz,
+                                       scheduling=on_the_clock())
         what = (f"the gyro INS ({d['gyro_grade']} gyros, {d['grade']} accelerometers)"
                 if self.ins == 'gyro' else f"the GF-INS ({d['grade']} sensors)")
         self.log(f"run {d['run_id']}: {d['profile_name']}, seed {d['seed']}, {what}, "
@@ -131,9 +135,15 @@ class NavFeed:
             self._data(name, payload)
 
     def _data(self, name, payload):
-        records, seqs, errors = decode(payload, name)
+        with BUDGET.section('decode'):
+            records, seqs, errors = decode(payload, name)
         for e in errors:
             self.health.bad(name, e)
+        self.frames(name, records, seqs)
+
+    def frames(self, name, records, seqs):
+        """Decoded frames of 'imu' or 'gps' (seqs: their MAVLink header seqs), once the start
+        document has come: as handle() has them (a replay hands over its recorded records so)."""
         if name == 'imu':
             m = self.runner.array.size
             wrong = records['count'] != m
@@ -188,13 +198,15 @@ class NavFeed:
             for i in range(self.next_fix, need):
                 fix = self.fixes.pop(i, None)
                 if fix is not None:
-                    runner.on_gps(fix)
+                    with BUDGET.section('filter'):
+                        runner.on_gps(fix)
                 else:
                     self.log(f"IMU sample {seq[0]} goes ahead without GPS fix {i} "
                              f"({sum(len(run[0]) for run in self.held)} samples held)")
             self.next_fix = max(self.next_fix, need)
             k = int(np.argmax(before != need)) or len(before)
-            runner.on_imu(t_s[:k], A[:k])
+            with BUDGET.section('filter'):
+                runner.on_imu(t_s[:k], A[:k])
             if self.deadlines:
                 for n, t in zip(seq[:k].tolist(), t_s[:k].tolist()):
                     self.deadlines.processed(n, t)
@@ -208,14 +220,19 @@ class NavFeed:
         self._publish_new()
 
     def _publish_new(self):
-        f = self.runner.filter
+        with BUDGET.section('publish'):
+            self._publish(self.runner.filter)
+
+    def _publish(self, f):
         if f is None:
             return
         n, name = self.published, self.streams
         if n[name['nav/state']] < len(f.states):
             seq = n[name['nav/state']]
-            for stream, records in zip((name['nav/state'], name['nav/sigma']),
-                                       nav_records(seq, f.states[seq:])):
+            for stream, records in zip((name['nav/state'], name['nav/sigma'],
+                                        name['nav/covariance']),
+                                       (*nav_records(seq, f.states[seq:]),
+                                        covariance_records(seq, f.covariances[seq:]))):
                 self.publish(stream, records)
                 n[stream] += len(records)
         if n[name['nav/innovation']] < len(f.innovations):
@@ -233,6 +250,8 @@ class NavFeed:
 
     def finish(self):
         """Feed whatever is still held; the nav's end document."""
+        if self.deadlines:
+            off_the_clock()
         if self.runner is None:
             raise rundocs.ControlError("the run ended before its start document arrived")
         if self.bench_end is None:
@@ -276,7 +295,8 @@ class NavNode:
         """Process one run from its start document to its end; returns the nav end document."""
         # numba's cached kernels take ~0.25 s to load on first use: load them while the bench
         # starts up (samples queue meanwhile), not on the run's first samples or deadlines
-        warm_up_ins(self.ins)
+        with BUDGET.section('kernels'):
+            warm_up_ins(self.ins)
         feed = NavFeed(self._publish, self._acker.progress, self.log, ins=self.ins)
         names, idle = self._names, 0.0
         while not feed.done():

@@ -33,7 +33,8 @@ from gfbench.mavlink.wire import (
     ins_stream,
     times_s,
 )
-from gfbench.procs.live import LiveServer, address_argument
+from gfbench.perf.budget import BUDGET
+from gfbench.procs.live import LiveServer, address_argument, run_channels
 from gfbench.procs.process import (
     add_process_arguments,
     exit_now,
@@ -88,12 +89,18 @@ class Recording:
             self.out.malformed(topic, err, payload, self.t_s)
 
     def _frames(self, topic, payload):
-        records, header_seqs, errors = decode(payload, topic)
+        with BUDGET.section('decode'):
+            records, header_seqs, errors = decode(payload, topic)
         for e in errors:
             self.health.bad(topic, e)
             self.out.malformed(topic, e, payload, self.t_s)
-        if not len(records):
-            return
+        if len(records):
+            self.frames(topic, records, header_seqs)
+
+    def frames(self, topic, records, header_seqs):
+        """Decoded frames of a stream (header_seqs: their MAVLink header seqs), as handle()
+        has them: counted, logged, tracked, derived from, acked (a replay hands over its
+        recorded records so)."""
         c = codec(topic)
         if 'seq' in c.fieldnames:
             seqs = records['seq'].tolist()
@@ -102,9 +109,12 @@ class Recording:
             seqs = [self.health.observe(topic, s, bits=8)[0] for s in header_seqs]
         t_s = times_s(records, c).tolist()
         self.t_s = t_s[-1]
-        self.out.frames(topic, c, records, t_s, seqs)
-        self._track(topic, records, t_s)
-        self.derived.frames(topic, records, t_s)
+        with BUDGET.section('log'):         # JSON, records, chunks, zstd
+            self.out.frames(topic, c, records, t_s, seqs)
+        with BUDGET.section('tracks'):
+            self._track(topic, records, t_s)
+        with BUDGET.section('derived'):
+            self.derived.frames(topic, records, t_s)
         if topic == 'imu':
             # one ack per batch: every sample of it is logged by now
             self.imu += len(records)
@@ -298,7 +308,8 @@ def run(args):
     def body(session, keys, log):
         path = log_path(args.out, keys.run_id)
         path.parent.mkdir(parents=True, exist_ok=True)
-        tee = LiveServer(*args.foxglove, f'gfbench {keys.run_id}') if args.foxglove else None
+        tee = (LiveServer(*args.foxglove, f'gfbench {keys.run_id}', run_channels())
+               if args.foxglove else None)
         recorder = Recorder(session, keys, path, log, tee)
         log(f"recording run {keys.run_id} into {path}"
             + (f", serving it on {tee.url}" if tee else ''))

@@ -31,6 +31,7 @@ from helpers import (
     frame_with_id,
     nice_of,
     offline,
+    unannounced,
     wait_until,
 )
 
@@ -65,6 +66,7 @@ def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):
         # the nav's output does not depend on timing: the same (profile, seed) gives the
         # same doubles, and the same as the offline pipeline
         assert log.states.tobytes() == res.states.tobytes()
+        assert log.covariances.tobytes() == res.covariances.tobytes()
         assert log.innovations['nu'].tobytes() == res.innovations['nu'].tobytes()
         assert log.innovations['nis'].tobytes() == res.innovations['nis'].tobytes()
         assert log.nav_summary['fixes'] == res.summary['fixes']
@@ -77,6 +79,7 @@ def test_fly_twice_is_identical_and_equal_to_offline(short_profile, tmp_path):
     assert len(log.gps) == s['gps']['published'] == 90
     assert len(log.truth) == s['truth']['published'] == 901
     assert len(log.states) == s['nav/state']['published'] == len(res.states)
+    assert s['nav/covariance']['published'] == s['nav/covariance']['received'] == len(res.states)
     assert len(log.innovations) == s['nav/innovation']['published'] == len(res.innovations)
     assert log.messages['lost'] == 0 and log.messages['malformed'] == 0
     assert not log.truncated and log.problems == ()
@@ -91,6 +94,7 @@ def test_both_inses_fly_one_run_each_as_offline_and_score_side_by_side(short_pro
     assert code == 0, stderr
     log = read_run(out)
     assert log.ins == ('gf', 'gyro') and not log.problems
+    assert unannounced(out) == set()        # a live viewer is told of each channel at once
     cfg = nav_config(short_profile)
     run, res = offline(short_profile, 1)
     # the GF-INS is the same bits as in a run without the gyro INS (the reference IMU draws
@@ -98,6 +102,7 @@ def test_both_inses_fly_one_run_each_as_offline_and_score_side_by_side(short_pro
     assert log.states.tobytes() == res.states.tobytes()
     gyro = navigate(run, cfg, 'gyro', 'tactical')
     assert log.for_ins('gyro').states.tobytes() == gyro.states.tobytes()
+    assert log.for_ins('gyro').covariances.tobytes() == gyro.covariances.tobytes()
     assert log.for_ins('gyro').innovations['nis'].tobytes() == gyro.innovations['nis'].tobytes()
     s = log.messages['streams']
     assert s['gyro/imu']['published'] == s['imu']['published'] == 9001
