@@ -125,6 +125,8 @@ def turn_tilt(P, angle):
     for k in range(P.shape[0]):
         a, b = P[k, i], P[k, j]
         P[k, i], P[k, j] = c * a - s * b, s * a + c * b
+    # the two passes round (i, j) and (j, i) apart: P stays symmetric to the bit
+    P[i, j] = P[j, i] = 0.5 * (P[i, j] + P[j, i])
 
 
 @njit(cache=True)

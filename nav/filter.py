@@ -494,3 +494,5 @@ def tie_tilt_to_biases(P, model, C_nb, f_n, mean_s):
     P[EPS, EPS] += L @ P[np.ix_(b, b)] @ L.T     # the rows and columns added its cross terms
     noise = S @ np.diag(np.diag(model.Q)[:m] / mean_s) @ S.T
     P[EPS, EPS] += across @ noise @ across.T
+    # the products round their (a, b) and (b, a) apart: P stays symmetric to the bit
+    P[EPS, EPS] = (P[EPS, EPS] + P[EPS, EPS].T) / 2
