@@ -1,5 +1,6 @@
 """Does the GF-INS's sigma tell the truth while GPS is there? 20 seeds of each bundled
-profile as gfbench montecarlo computes them (diagonal NEES, the nav records' sigmas).
+profile as gfbench montecarlo computes them (NEES over the full 3 x 3 blocks the nav
+records carry).
 
 The ensemble's ANEES of a 3-dof block over 20 runs is chi^2(60) / 20 for a consistent
 filter: its 95 % band [2.14, 4.05] holds at 95 % of the samples (fewer where the samples
@@ -23,19 +24,22 @@ from gfbench.offline.runs import runlog_from_offline
 
 SEEDS = range(1, 21)
 
-# (profile, attitude ANEES share in band at least). Measured on 20 seeds: in band position
-# 98-100 %, velocity 90-92 %, attitude 62-82 %, omega 91-94 %; NIS per seed 5.79-6.17.
+# (profile, attitude ANEES share in band at least). Measured on 20 seeds, full blocks: in
+# band position 98-100 %, velocity 90-96 %, attitude 74-80 % (diagonal: 62-82 %), omega
+# 90-94 %; NIS per seed 5.79-6.17.
 PROFILES = {
-    # the c172x's and the c310's: 80-82 % measured (87 % on the default before the
-    # second-order spread's velocity noise, with the velocity at 41 %): on the straight
-    # legs the attitude ANEES runs below the band (10 % of their samples), in turns inside
-    'c172x-takeoff-pattern': 0.75,
-    'c310-racetrack': 0.75,
-    'c172x-climb-cruise-descent': 0.75,
-    # the f16's 0.9 rad/s rolls: 62 % measured (main: 19 %); its ANEES runs above the band
-    # during the reversals (the second-order terms of a 60 deg bank change in 2 s) and
-    # below it on the legs (its 5 m/s sideslip sigma is the bank reversals' worst)
-    'f16-bank-reversals': 0.55,
+    # the c172x's and the c310's: 74-78 % measured (80-82 % diagonal; 87 % on the default
+    # before the second-order spread's velocity noise, with the velocity at 41 %): on the
+    # straight legs the attitude ANEES runs below the band, in turns inside; its time mean
+    # is 0.96-1.01 of the dof
+    'c172x-takeoff-pattern': 0.70,
+    'c310-racetrack': 0.70,
+    'c172x-climb-cruise-descent': 0.70,
+    # the f16's 0.9 rad/s rolls: 80 % measured (62 % diagonal; main: 19 % diagonal): its
+    # ANEES runs above the band during the reversals (the second-order terms of a 60 deg
+    # bank change in 2 s) and below it on the legs (its 5 m/s sideslip sigma is the bank
+    # reversals' worst)
+    'f16-bank-reversals': 0.75,
 }
 
 
