@@ -233,8 +233,8 @@ def test_every_profile_passes_the_repo_baseline(tmp_path):
 # -- the paired check ----------------------------------------------------------------------
 REPO = load(BASELINE_FILE)
 SUITE = sorted(k for k in REPO.runs if k[1] in DEFAULT_SEEDS)     # what `regress` runs
-PAIRED = [k for k in SUITE if not REPO.runs[k]['diverged']]        # the 12 that pair
-DIVERGED = [k for k in SUITE if REPO.runs[k]['diverged']]          # the outage profile's
+PAIRED = [k for k in SUITE if not REPO.runs[k]['diverged']]        # the runs that pair
+DIVERGED = [k for k in SUITE if REPO.runs[k]['diverged']]          # (none since issue 14)
 
 
 def doc_of(entry, factors=None):
@@ -297,7 +297,7 @@ def run_cli(tmp, *args):
 def test_the_issue_shift_fails_the_paired_check_and_no_run(fake_runs, tmp_path, capsys):
     """Issue #18: every run that pairs 3-8 % worse in three metrics, each within its run's
     10 %: no per-run case fails, the paired cases of exactly those metrics do (the 95 %
-    interval of 12 runs all moved by >= 3 % lies above the 1 % margin), exit status 1."""
+    interval of the runs, all moved by >= 3 % lies above the 1 % margin), exit status 1."""
     fake_runs.change = issue_shift
     status, root = run_cli(tmp_path)
     assert status == 1
@@ -307,7 +307,8 @@ def test_the_issue_shift_fails_the_paired_check_and_no_run(fake_runs, tmp_path, 
     out = capsys.readouterr().out
     assert f'{len(SUITE)} of {len(SUITE)} runs ok' in out and 'PAIRED REGRESSED rms_roll_deg' in out
     assert 'paired: 3 of 8 metrics regressed' in out
-    assert 'left out: c172x-gps-outage-turns seeds 1 2 3: diverged (baseline and new)' in out
+    # only a run diverged in the baseline is left out, and the runs are the baseline's
+    assert ('left out:' in out) == bool(DIVERGED)
 
 
 def test_an_unchanged_suite_passes_the_paired_check(fake_runs, tmp_path, capsys):
@@ -406,21 +407,25 @@ def test_runs_that_cannot_pair_are_left_out_and_named():
     metric (for that metric only) are left out, each with its reason, and the table names
     them; the runs that remain still pair."""
     outs = outcomes(keys=[*SUITE, ('c310-racetrack', 4)])
-    failed = outs.index(next(o for o in outs if (o.profile, o.seed) == ('c310-racetrack', 1)))
-    outs[failed] = Outcome('c310-racetrack', 1, None, 'RuntimeError: boom', 1.0)
-    nan = outs.index(next(o for o in outs if (o.profile, o.seed) == ('c310-racetrack', 2)))
-    outs[nan].doc['rms']['roll_deg'] = None
+
+    def at(profile, seed):
+        return outs.index(next(o for o in outs if (o.profile, o.seed) == (profile, seed)))
+    outs[at('c310-racetrack', 1)] = Outcome('c310-racetrack', 1, None, 'RuntimeError: boom', 1.0)
+    outs[at('c310-racetrack', 2)].doc['rms']['roll_deg'] = None
+    outs[at('f16-bank-reversals', 3)].doc['diverged'] = True       # diverged in the new run
     got = pairings(outs)
     assert ('c310-racetrack', 1, 'the run failed') in got['rms_pitch_deg'].left_out
     assert ('c310-racetrack', 4, 'not in the baseline') in got['rms_pitch_deg'].left_out
-    assert {k[:2] for k in got['nis_mean'].left_out} >= set(DIVERGED)
-    assert len(got['rms_pitch_deg'].runs) == len(PAIRED) - 1
-    assert len(got['rms_roll_deg'].runs) == len(PAIRED) - 2
+    assert {k[:2] for k in got['nis_mean'].left_out} >= {*DIVERGED, ('f16-bank-reversals', 3)}
+    assert len(got['rms_pitch_deg'].runs) == len(PAIRED) - 2
+    assert len(got['rms_roll_deg'].runs) == len(PAIRED) - 3
     text = paired.table(list(got.values()))
     assert 'left out: c310-racetrack seed 1: the run failed' in text
     assert 'left out: c310-racetrack seed 4: not in the baseline' in text
-    assert ('left out: c310-racetrack seed 2: not a positive finite number (1.726 -> NaN) '
-            'for rms_roll_deg') in text
+    assert 'left out: f16-bank-reversals seed 3: diverged (new)' in text
+    roll = REPO.runs[('c310-racetrack', 2)]['rms_roll_deg']
+    assert (f'left out: c310-racetrack seed 2: not a positive finite number ({roll:.4g} -> '
+            'NaN) for rms_roll_deg') in text
 
 
 def test_too_few_runs_give_no_paired_verdict(fake_runs, tmp_path, capsys):
