@@ -271,6 +271,33 @@ initial_bias_sigma_ug = 1000
 '''
 
 
+# a c172x air start at 800 m, 100 kt, flying north with 0.1 mg of bias knowledge (the
+# filter's tests of a turn, an outage, S-turns); tables and timeline entries follow
+C172X_AIR_START = '''\
+name = "{name}"
+description = "test: {description}"
+aircraft = "c172x"
+duration_s = {duration}
+
+[initial]
+lat_deg = 43.5
+lon_deg = 1.5
+alt_m = 800.0
+on_ground = false
+airspeed_kt = 100
+heading_deg = 0
+
+[nav]
+initial_bias_sigma_ug = 100
+
+[[timeline]]
+t_s = 0
+altitude_m = 800
+[[timeline]]
+t_s = 0
+throttle = 0.8
+'''
+
 BATCH = 10                          # IMU samples per bus sample (the bench's default)
 
 

@@ -21,6 +21,7 @@ from gfbench.eval.montecarlo import run_ensemble, summary
 from gfbench.eval.tracks import nav_track
 from gfbench.offline import pipeline
 from gfbench.offline.runs import runlog_from_offline
+from helpers import C172X_AIR_START
 
 SEEDS = range(1, 21)
 
@@ -85,29 +86,8 @@ def test_the_default_profile_is_not_less_accurate():
 
 
 def s_turns(duration=300, period=15):
-    lines = [f'''name = "s-turns"
-description = "test: c172x air start, heading changes of 90 deg every {period} s"
-aircraft = "c172x"
-duration_s = {duration}
-
-[initial]
-lat_deg = 43.5
-lon_deg = 1.5
-alt_m = 800.0
-on_ground = false
-airspeed_kt = 100
-heading_deg = 0
-
-[nav]
-initial_bias_sigma_ug = 100
-
-[[timeline]]
-t_s = 0
-altitude_m = 800
-[[timeline]]
-t_s = 0
-throttle = 0.8
-''']
+    lines = [C172X_AIR_START.format(name='s-turns', duration=duration, description=(
+        f'c172x air start, heading changes of 90 deg every {period} s'))]
     for k, t in enumerate(range(0, duration, period)):
         lines.append(f"[[timeline]]\nt_s = {t}\nheading_deg = {45 if k % 2 == 0 else 315}\n")
     return parse_profile('\n'.join(lines), Path('s-turns.toml'))

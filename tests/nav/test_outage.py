@@ -22,6 +22,7 @@ from bench.profile import parse_profile
 from gfbench.eval.tracks import nav_track
 from gfbench.offline import pipeline
 from gfbench.offline.runs import runlog_from_offline
+from helpers import C172X_AIR_START
 from nav.config import load_config
 from nav.stats import chi2_ppf
 
@@ -30,38 +31,19 @@ TURN_AT, OUTAGE_S = 60.0, 45.0
 
 
 def turn_profile(heading_deg, outage_start, duration=200):
-    text = f'''name = "outage-in-a-turn"
-description = "test: c172x air start flying north, one turn, an outage inside it"
-aircraft = "c172x"
-duration_s = {duration}
-
-[initial]
-lat_deg = 43.5
-lon_deg = 1.5
-alt_m = 800.0
-on_ground = false
-airspeed_kt = 100
-heading_deg = 0
-
-[gps]
-rate_hz = 1
-outages_s = [[{outage_start}, {outage_start + OUTAGE_S}]]
-
-[nav]
-initial_bias_sigma_ug = 100
-
-[[timeline]]
-t_s = 0
-altitude_m = 800
-[[timeline]]
-t_s = 0
-throttle = 0.8
+    text = C172X_AIR_START.format(
+        name='outage-in-a-turn', duration=duration,
+        description='c172x air start flying north, one turn, an outage inside it') + f'''\
 [[timeline]]
 t_s = 0
 heading_deg = 0
 [[timeline]]
 t_s = {TURN_AT}
 heading_deg = {heading_deg}
+
+[gps]
+rate_hz = 1
+outages_s = [[{outage_start}, {outage_start + OUTAGE_S}]]
 '''
     return parse_profile(text, Path('outage-in-a-turn.toml'))
 
