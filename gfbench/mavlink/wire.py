@@ -28,7 +28,7 @@ from bench.records import GPS_DTYPE, TRUTH_DTYPE
 from gfbench.mavlink.codec import MalformedFrame, MessageCodec, split_frames
 from gfbench.mavlink.dialect import dialect
 from nav.sensor_spec import G0
-from nav.states import COVARIANCE_BLOCKS, COVARIANCE_DTYPE, INNOVATION_DTYPE, INS_KINDS, nav_dtype
+from nav.states import COVARIANCE_DTYPE, INNOVATION_DTYPE, INS_KINDS, nav_dtype
 
 MAX_SENSORS = 12                    # array length of GF_IMU.accel and of the nav bias fields
 # an INS's own streams: its IMU's samples and its solution
@@ -179,20 +179,22 @@ def imu_records(seq0, t_s, A, gps_before):
 
 
 # -- truth -------------------------------------------------------------------------------
+def _copied(out, records, names):
+    """out with the fields names taken from records (same length, same-named fields)."""
+    for name in names:
+        out[name] = records[name]
+    return out
+
+
 def truth_records(seq0, truth):
     """GF_TRUTH records of TRUTH_DTYPE records, seqs from seq0."""
-    out = codec('truth').empty(len(truth))
-    for name in TRUTH_DTYPE.names:
-        out[name] = truth[name]
+    out = _copied(codec('truth').empty(len(truth)), truth, TRUTH_DTYPE.names)
     out['seq'] = np.arange(seq0, seq0 + len(truth))
     return out
 
 
 def truth_from(records):
-    out = np.zeros(len(records), TRUTH_DTYPE)
-    for name in TRUTH_DTYPE.names:
-        out[name] = records[name]
-    return out
+    return _copied(np.zeros(len(records), TRUTH_DTYPE), records, TRUTH_DTYPE.names)
 
 
 def hil_records(truth):
@@ -257,11 +259,8 @@ _SIGMA_FIELDS = ('t_s', 'sigma_r', 'sigma_v', 'sigma_eps', 'sigma_omega')
 
 def nav_records(seq0, states):
     """(GF_NAV_STATE, GF_NAV_SIGMA) records of nav_dtype records, seqs from seq0."""
-    state, sigma = codec('nav/state').empty(len(states)), codec('nav/sigma').empty(len(states))
-    for name in _STATE_FIELDS:
-        state[name] = states[name]
-    for name in _SIGMA_FIELDS:
-        sigma[name] = states[name]
+    state = _copied(codec('nav/state').empty(len(states)), states, _STATE_FIELDS)
+    sigma = _copied(codec('nav/sigma').empty(len(states)), states, _SIGMA_FIELDS)
     state['bias'] = _padded(states['bias'], 'GF_NAV_STATE.bias')
     sigma['sigma_bias'] = _padded(states['sigma_bias'], 'GF_NAV_SIGMA.sigma_bias')
     state['aligning'] = states['aligning']
@@ -279,11 +278,8 @@ def nav_from(state, sigma):
                         f"not belong to GF_NAV_STATE (seq {state['seq'][i]}, "
                         f"{state['count'][i]} sensors)")
     m = int(state['count'][0]) if len(state) else 0
-    out = np.zeros(len(state), nav_dtype(m))
-    for name in _STATE_FIELDS:
-        out[name] = state[name]
-    for name in _SIGMA_FIELDS:
-        out[name] = sigma[name]
+    out = _copied(np.zeros(len(state), nav_dtype(m)), state, _STATE_FIELDS)
+    _copied(out, sigma, _SIGMA_FIELDS)
     out['bias'], out['sigma_bias'] = state['bias'][:, :m], sigma['sigma_bias'][:, :m]
     out['aligning'] = state['aligning'] != 0
     return out
@@ -292,19 +288,15 @@ def nav_from(state, sigma):
 def covariance_records(seq0, covariances):
     """GF_NAV_COVARIANCE records of COVARIANCE_DTYPE records, seqs from seq0 (those of the
     nav states they go with)."""
-    out = codec('nav/covariance').empty(len(covariances))
-    for name in ('t_s', *COVARIANCE_BLOCKS):
-        out[name] = covariances[name]
+    out = _copied(codec('nav/covariance').empty(len(covariances)), covariances,
+                  COVARIANCE_DTYPE.names)
     out['seq'] = np.arange(seq0, seq0 + len(covariances))
     return out
 
 
 def covariances_from(records):
     """COVARIANCE_DTYPE records of GF_NAV_COVARIANCE records (their seqs: records['seq'])."""
-    out = np.zeros(len(records), COVARIANCE_DTYPE)
-    for name in COVARIANCE_DTYPE.names:
-        out[name] = records[name]
-    return out
+    return _copied(np.zeros(len(records), COVARIANCE_DTYPE), records, COVARIANCE_DTYPE.names)
 
 
 def innovation_records(seq0, innovations):
