@@ -99,12 +99,15 @@ t_s = 30
 altitude_m = 600
 '''
 
-# An air start (the AirStart state and P0 travel in the start document).
-AIR_PROFILE = '''\
-name = "bus-air"
-description = "test: air start at 1000 m, one turn"
+def air_profile(name, description, duration_s, turns):
+    """The text of a c172x air start at 1000 m, 100 kt, 45 N 7.5 E flying north with 1 mg
+    of bias knowledge, then turning to each (t_s, heading_deg) of turns."""
+    timeline = ''.join(f"[[timeline]]\nt_s = {t}\nheading_deg = {h}\n" for t, h in turns)
+    return f'''\
+name = "{name}"
+description = "test: {description}"
 aircraft = "c172x"
-duration_s = 40
+duration_s = {duration_s}
 
 [initial]
 lat_deg = 45.0
@@ -117,10 +120,11 @@ heading_deg = 0.0
 [nav]
 initial_bias_sigma_ug = 1000
 
-[[timeline]]
-t_s = 10
-heading_deg = 90
-'''
+''' + timeline
+
+
+# An air start (the AirStart state and P0 travel in the start document).
+AIR_PROFILE = air_profile('bus-air', 'air start at 1000 m, one turn', 40, ((10, 90),))
 
 
 def write_profile(directory, text):

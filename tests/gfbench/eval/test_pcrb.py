@@ -12,7 +12,7 @@ from gfbench.eval.montecarlo import run_ensemble, summary
 from gfbench.eval.tracks import NAV_CHANNELS, Track, nav_track
 from gfbench.offline.pipeline import NavResult, stream
 from gfbench.offline.runs import runlog_from_offline
-from helpers import write_profile
+from helpers import air_profile, write_profile
 from nav import kalman
 from nav.runner import NavRunner
 from nav.states import NavState
@@ -20,30 +20,9 @@ from nav.stats import chi2_ppf
 
 # An air start flying straight, then two 90 deg turns: the settled window (60 s after the
 # start) holds a straight leg and both turns.
-PCRB_PROFILE = '''\
-name = "pcrb-air"
-description = "test: air start at 1000 m, straight for 70 s, then two turns"
-aircraft = "c172x"
-duration_s = 150
+PCRB_PROFILE = air_profile('pcrb-air', 'air start at 1000 m, straight for 70 s, then two turns',
+                           150, ((70, 90), (110, 0)))
 
-[initial]
-lat_deg = 45.0
-lon_deg = 7.5
-alt_m = 1000.0
-on_ground = false
-airspeed_kt = 100
-heading_deg = 0.0
-
-[nav]
-initial_bias_sigma_ug = 1000
-
-[[timeline]]
-t_s = 70
-heading_deg = 90
-[[timeline]]
-t_s = 110
-heading_deg = 0
-'''
 BOUND_CHANNELS = [i for i, c in enumerate(NAV_CHANNELS) if c.group != 'euler']
 
 
