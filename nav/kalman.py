@@ -56,23 +56,22 @@ def predict(P, Phi, Qd):
 
 
 @njit(cache=True)
-def embed(Phi_model, Qd_model, coupled, gain, n):
-    """(Phi, Qd) over n states: a model's first (Phi_model, Qd_model over its k states),
-    then n - k constants, the j-th of which steps model state coupled[j] by gain[j] times
-    itself at the step's start: Phi (I + E), E[coupled[j], k + j] = gain[j], so column
-    k + j of Phi is gain[j] times Phi_model's column coupled[j], and 1 on the diagonal."""
+def embed(Phi_model, coupled, gain, n):
+    """Phi over n states: a model's first (Phi_model over its k states), then n - k
+    constants, the j-th of which steps model state coupled[j] by gain[j] times itself at
+    the step's start: Phi (I + E), E[coupled[j], k + j] = gain[j], so column k + j of Phi
+    is gain[j] times Phi_model's column coupled[j], and 1 on the diagonal. (The constants
+    take no noise: over n states Qd is the model's, padded with zeros.)"""
     k = Phi_model.shape[0]
     Phi = np.zeros((n, n))
-    Qd = np.zeros((n, n))
     for i in range(k):
         for j in range(k):
             Phi[i, j] = Phi_model[i, j]
-            Qd[i, j] = Qd_model[i, j]
         for j in range(n - k):
             Phi[i, k + j] = Phi_model[i, coupled[j]] * gain[j]
     for j in range(k, n):
         Phi[j, j] = 1.0
-    return Phi, Qd
+    return Phi
 
 
 @njit(cache=True)
@@ -106,8 +105,7 @@ def propagate(P, F, G, Q, dt, coupled, gain):
     out[:k, k:] = AN
     out[k:, :k] = AN.T
     out[k:, k:] = P[k:, k:]
-    Phi = embed(A, Qd, coupled, gain, n)[0]
-    return out, Phi
+    return out, embed(A, coupled, gain, n)
 
 
 @njit(cache=True)

@@ -56,7 +56,9 @@ def test_propagation_by_blocks_equals_the_dense_one():
     coupled, gain = np.arange(12, 18), rng.normal(size=6)
     gain[2] = 0.0
     P1, Phi = kalman.propagate(P, F, G, Q, 0.1, coupled, gain)
-    Phi_dense, Qd = kalman.embed(*kalman.discretise(F, G, Q, 0.1), coupled, gain, n)
+    A, Qd_model = kalman.discretise(F, G, Q, 0.1)
+    Phi_dense, Qd = kalman.embed(A, coupled, gain, n), np.zeros((n, n))
+    Qd[:k, :k] = Qd_model
     assert np.array_equal(Phi, Phi_dense)
     assert np.allclose(P1, Phi_dense @ P @ Phi_dense.T + Qd, rtol=0, atol=1e-12)
     assert np.array_equal(P1, P1.T)
