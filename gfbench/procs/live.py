@@ -142,7 +142,9 @@ class LiveServer:
         return channel
 
     def write(self, topic, schema, datas, times_ns):
-        channel = self._channels.get(topic) or self._channel(topic, schema)
+        channel = self._channels.get(topic)
+        if channel is None:
+            channel = self._channel(topic, schema)
         if not channel.has_sinks():         # no viewer subscribed to it: nothing to send
             return
         log = channel.base.log
