@@ -46,8 +46,9 @@ Layout (bundled examples in aircraft/profiles/):
     [nav]                   ground start: alignment_s (>= 30, parked all along, no commands
                             before it); air start: initial_bias_sigma_ug (the filter's initial
                             accelerometer bias knowledge, 1 sigma, micro-g); either:
-                            lateral_velocity_sigma_mps (the airframe's sideslip, if not the
-                            filter default).
+                            the airframe's sideslip, where not the filter default's
+                            (nav/defaults.toml): lateral_velocity_sigma_mps,
+                            lateral_velocity_side_force_s, lateral_velocity_side_force_trim_s.
 
 The filter epoch (epoch_s) is nav/defaults.toml's, the configuration every run uses.
 Bad input raises ProfileError naming the file, the dotted key and what was expected.
@@ -144,11 +145,23 @@ class GpsSpec:
     gauss_markov: GaussMarkovSpec | None = None     # the position error's correlated part
 
 
+# a profile's [nav] keys for its airframe's sideslip (NavConfig's fields of the same names)
+AIRFRAME_KEYS = ('lateral_velocity_sigma_mps', 'lateral_velocity_side_force_s',
+                 'lateral_velocity_side_force_trim_s')
+
+
 @dataclass(frozen=True)
 class NavSpec:
     alignment_s: float | None = None              # ground start: parked alignment at power-up
     initial_bias_sigma_mps2: float | None = None  # air start: initial accelerometer bias 1 sigma
     lateral_velocity_sigma_mps: float | None = None  # the airframe's sideslip, if not the default
+    lateral_velocity_side_force_s: float | None = None       # its side force's (s), likewise
+    lateral_velocity_side_force_trim_s: float | None = None  # that force's trim time (s)
+
+    def airframe(self):
+        """The NavConfig fields (SI) of the airframe's sideslip this [nav] states."""
+        return {key: getattr(self, key) for key in AIRFRAME_KEYS
+                if getattr(self, key) is not None}
 
 
 @dataclass(frozen=True)
@@ -225,8 +238,7 @@ def _parse(path, text, data):
                        'samples', lambda x: whole_ratio(x * imu.rate_hz, 1) is not None)
     initial = _initial(top.table('initial', ('lat_deg', 'lon_deg', 'alt_m', 'on_ground',
                                              'airspeed_kt', 'heading_deg')))
-    nav = _nav(top.table('nav', ('alignment_s', 'initial_bias_sigma_ug',
-                                 'lateral_velocity_sigma_mps'), {}),
+    nav = _nav(top.table('nav', ('alignment_s', 'initial_bias_sigma_ug', *AIRFRAME_KEYS), {}),
                initial.on_ground, duration)
     gps = _gps(top.table('gps', ('rate_hz', 'latency_s', 'outages_s', 'gauss_markov'), {}),
                epoch_s, duration, initial.on_ground)
@@ -360,21 +372,29 @@ def _gauss_markov(gps):
 
 
 def _nav(t, on_ground, duration):
-    lateral = t.get('lateral_velocity_sigma_mps', float, "the fixed-wing sideslip pseudo-"
-                    "measurement's 1 sigma in m/s, > 0", lambda x: x > 0, default=None)
+    lateral = {
+        'lateral_velocity_sigma_mps': t.get(
+            'lateral_velocity_sigma_mps', float, "the fixed-wing sideslip pseudo-measurement's "
+            "1 sigma in m/s, > 0", lambda x: x > 0, default=None),
+        'lateral_velocity_side_force_s': t.get(
+            'lateral_velocity_side_force_s', float, "the sideslip per lateral specific force "
+            "in s (m/s per m/s^2), >= 0", lambda x: x >= 0, default=None),
+        'lateral_velocity_side_force_trim_s': t.get(
+            'lateral_velocity_side_force_trim_s', float, "the side force's trim averaging "
+            "time in s, >= 0 (0: no trim)", lambda x: x >= 0, default=None)}
     if on_ground:
         t.refuse('initial_bias_sigma_ug', 'a ground start estimates the biases during its '
                                           'alignment; expected alignment_s only')
         alignment = t.get('alignment_s', float, f'the parked alignment in s, in '
                           f'[{MIN_ALIGNMENT_S:g}, {duration:g}] (required for a ground start)',
                           lambda x: MIN_ALIGNMENT_S <= x <= duration)
-        return NavSpec(alignment_s=alignment, lateral_velocity_sigma_mps=lateral)
+        return NavSpec(alignment_s=alignment, **lateral)
     t.refuse('alignment_s', 'an air start has no parked alignment; expected '
                             'initial_bias_sigma_ug')
     bias = t.get('initial_bias_sigma_ug', float, "the filter's initial accelerometer bias "
                  "knowledge (1 sigma) in micro-g, > 0 (required for an air start)",
                  lambda x: x > 0)
-    return NavSpec(initial_bias_sigma_mps2=bias * UG, lateral_velocity_sigma_mps=lateral)
+    return NavSpec(initial_bias_sigma_mps2=bias * UG, **lateral)
 
 
 def _timeline(top, aircraft, initial, nav, duration):

@@ -32,6 +32,8 @@ class NavConfig:
     lateral_velocity_correlation_s: float
     lateral_velocity_trim_sigma_mps: float
     lateral_velocity_trim_correlation_s: float
+    lateral_velocity_side_force_s: float    # sideslip (m/s) per lateral specific force (m/s^2)
+    lateral_velocity_side_force_trim_s: float   # its trim's averaging time (0: no trim)
     linear_range_rad: float             # the attitude sigma the linear error model holds to
     zupt_sigma_mps: float
     zero_rate_sigma_radps: float
@@ -74,6 +76,7 @@ class NavConfig:
 # Every key of the file: its type and the values it may take, (what is expected, test);
 # floats are finite (nav.tomlconfig)
 _POSITIVE = ("a finite number > 0", lambda v: v > 0)
+_NOT_NEGATIVE = ("a finite number >= 0", lambda v: v >= 0)
 _COUNT = ("integer >= 1", lambda v: v >= 1)
 _KEYS = {
     "mode": (str, f"one of {MODES}", lambda v: v in MODES),
@@ -89,6 +92,8 @@ _KEYS = {
     "lateral_velocity_correlation_s": (float, *_POSITIVE),
     "lateral_velocity_trim_sigma_mps": (float, *_POSITIVE),
     "lateral_velocity_trim_correlation_s": (float, *_POSITIVE),
+    "lateral_velocity_side_force_s": (float, *_NOT_NEGATIVE),
+    "lateral_velocity_side_force_trim_s": (float, *_NOT_NEGATIVE),
     "linear_range_deg": (float, "an angle in (0, 90] deg", lambda v: 0 < v <= 90),
     "zupt_sigma_mps": (float, *_POSITIVE),
     "zero_rate_sigma_dps": (float, *_POSITIVE), "motion_threshold_mg": (float, *_POSITIVE),
@@ -141,6 +146,8 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
         lateral_velocity_correlation_s=t["lateral_velocity_correlation_s"],
         lateral_velocity_trim_sigma_mps=t["lateral_velocity_trim_sigma_mps"],
         lateral_velocity_trim_correlation_s=t["lateral_velocity_trim_correlation_s"],
+        lateral_velocity_side_force_s=t["lateral_velocity_side_force_s"],
+        lateral_velocity_side_force_trim_s=t["lateral_velocity_side_force_trim_s"],
         linear_range_rad=t["linear_range_deg"] * d2r,
         zupt_sigma_mps=t["zupt_sigma_mps"], zero_rate_sigma_radps=t["zero_rate_sigma_dps"] * d2r,
         motion_threshold_mps2=t["motion_threshold_mg"] * 1e-3 * G0,

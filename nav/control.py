@@ -122,14 +122,19 @@ class LateralAiding:
 
     The sideslip is no white noise: first-order Gauss-Markov errors, that of the manoeuvres
     (lateral_velocity_sigma_mps, _correlation_s) and the trim's (lateral_velocity_trim_*),
-    steady over a leg, sampled every epoch. What matters is their mean over the time the
-    filter averages the aiding over: a heading the aiding holds against a rate random walk
-    is, in steady state, a second-order loop of natural frequency w_n = sigma_rate /
-    sigma_heading and damping 1 / sqrt(2), whose noise bandwidth w_n (1 + 4 z^2) / (8 z)
-    makes its averaging time T = 1.89 sigma_heading / sigma_rate (from P: the GF-INS ~2 s,
-    the gyro INS minutes). R is the white variance carrying that mean's information
-    (nav.measurements.gm_white_sigma, lateral_velocity_sigma). Its model is linear in the
-    velocity and attitude errors, so
+    steady over a leg, sampled every epoch. A sideslip pushes the airframe sideways, so the
+    manoeuvres' sigma grows with the lateral specific force the accelerometers measure:
+    sqrt(sigma^2 + (k df_y)^2), k = lateral_velocity_side_force_s, df_y the body-y specific
+    force about its mean over lateral_velocity_side_force_trim_s (a propeller's push without
+    sideslip; 0: none). Without it a roll's adverse yaw passed for a heading error (heading
+    error 1.5x its sigma in rolls, 0.8x on the legs between).
+    What matters is their mean over the time the filter averages the aiding over: a heading
+    the aiding holds against a rate random walk is, in steady state, a second-order loop of
+    natural frequency w_n = sigma_rate / sigma_heading and damping 1 / sqrt(2), whose noise
+    bandwidth w_n (1 + 4 z^2) / (8 z) makes its averaging time T = 1.89 sigma_heading /
+    sigma_rate (from P: the GF-INS ~2 s, the gyro INS minutes). R is the white variance
+    carrying that mean's information (nav.measurements.gm_white_sigma,
+    lateral_velocity_sigma). Its model is linear in the velocity and attitude errors, so
       - its second-order part is taken about its mean, its variance added to R
         (de-weighted: counted when that variance exceeds the sideslip's own);
       - it is refused (counted) while the attitude's 1-sigma, the root of the trace of its
@@ -144,12 +149,14 @@ class LateralAiding:
             (cfg.lateral_velocity_sigma_mps, cfg.lateral_velocity_correlation_s),
             (cfg.lateral_velocity_trim_sigma_mps, cfg.lateral_velocity_trim_correlation_s)])
         self.gate_nis = chi2_ppf(cfg.gps_gate_probability, 1)
+        self._trim_f_y = None                 # the lateral specific force's mean (m/s^2)
         self.used = self.deweighted = self.refused = 0
         self.gated_since_fix = None           # all epochs since the last fix gated out?
 
-    def measurement(self, v_n, C_nb, P, n):
-        """(z, H, R) of the aiding at the INS's v_n and C_nb for the covariance P (n error
-        states), or None when refused."""
+    def measurement(self, v_n, C_nb, f_n, P, n):
+        """(z, H, R) of the aiding at the INS's v_n, C_nb and the epoch's mean specific force
+        f_n for the covariance P (n error states), or None when refused."""
+        self._sideslip[0, 0] = self._manoeuvre_sigma(float(C_nb[:, 1] @ f_n))
         e = EPS.start
         if math.sqrt(P[e, e] + P[e + 1, e + 1] + P[e + 2, e + 2]) > self.linear_range:
             self.refused += 1
@@ -159,6 +166,16 @@ class LateralAiding:
             LOOP_AVERAGING)
         self.deweighted += deweighted
         return z, H, R
+
+    def _manoeuvre_sigma(self, f_y):
+        """The manoeuvres' sideslip sigma at this epoch's body-y specific force f_y."""
+        cfg = self.cfg
+        tau = cfg.lateral_velocity_side_force_trim_s
+        if tau > 0:
+            trim = f_y if self._trim_f_y is None else self._trim_f_y
+            self._trim_f_y = trim - (f_y - trim) * math.expm1(-cfg.epoch_s / tau)
+            f_y -= self._trim_f_y
+        return math.hypot(cfg.lateral_velocity_sigma_mps, cfg.lateral_velocity_side_force_s * f_y)
 
     def gated(self, taken):
         """Count whether the gate (gate_nis on its NIS) took the aiding's innovation."""

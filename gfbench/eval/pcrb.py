@@ -6,7 +6,8 @@ F and H the Jacobians at the *true* state (Tichavsky, Muravchik & Nehorai 1998; 
 Soup's PCRB metric runs the same recursion along a ground truth). J^-1 is the Kalman
 covariance recursion with the Jacobians taken at the truth. The filter's covariance depends
 on the state only through the point it linearises about (F, G, H from its solution) and on
-the measurements' times and R, never on their values; so the filter's own recursion, run
+the measurements' times and R (the lateral aiding's through the measured side force, the
+truth's on noise-free outputs), never on their values; so the filter's own recursion, run
 with its solution on the truth, is the bound, for whatever model the filter has (no hook in
 it). truth_fed() runs the engine of a run (nav.filter via gfbench.offline.pipeline, with the
 run's configuration: Q, R, gates, epochs, pseudo-measurements) on the noise-free

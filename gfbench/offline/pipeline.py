@@ -130,9 +130,8 @@ def nav_config(profile, grade=None, mode=None, config_file=None):
     """The NavConfig a run of profile flies with: config_file (default nav/defaults.toml)
     with the profile's [nav] and the grade and mode given."""
     overrides = {"alignment_s": profile.nav.alignment_s,
-                 "initial_bias_sigma_mps2": profile.nav.initial_bias_sigma_mps2}
-    if profile.nav.lateral_velocity_sigma_mps is not None:
-        overrides["lateral_velocity_sigma_mps"] = profile.nav.lateral_velocity_sigma_mps
+                 "initial_bias_sigma_mps2": profile.nav.initial_bias_sigma_mps2,
+                 **profile.nav.airframe()}
     if mode is not None:
         overrides["mode"] = mode
     return load_config(config_file or DEFAULTS_FILE, grade or profile.imu.grade,

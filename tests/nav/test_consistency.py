@@ -26,21 +26,18 @@ from helpers import C172X_AIR_START
 SEEDS = range(1, 21)
 
 # (profile, attitude ANEES share in band at least). Measured on 20 seeds, full blocks: in
-# band position 98-100 %, velocity 90-96 %, attitude 74-80 % (diagonal: 62-82 %), omega
-# 90-94 %; NIS per seed 5.79-6.17.
+# band position 98-100 %, velocity 91-96 %, attitude 84-93 % (diagonal: 81-87 %), omega
+# 93-94 %; NIS per seed 5.80-6.19.
 PROFILES = {
-    # the c172x's and the c310's: 74-78 % measured (80-82 % diagonal; 87 % on the default
-    # before the second-order spread's velocity noise, with the velocity at 41 %): on the
-    # straight legs the attitude ANEES runs below the band, in turns inside; its time mean
-    # is 0.96-1.01 of the dof
-    'c172x-takeoff-pattern': 0.70,
-    'c310-racetrack': 0.70,
-    'c172x-climb-cruise-descent': 0.70,
-    # the f16's 0.9 rad/s rolls: 80 % measured (62 % diagonal; main: 19 % diagonal): its
-    # ANEES runs above the band during the reversals (the second-order terms of a 60 deg
-    # bank change in 2 s) and below it on the legs (its 5 m/s sideslip sigma is the bank
-    # reversals' worst)
-    'f16-bank-reversals': 0.75,
+    # the c172x's and the c310's: 84-85 % measured (74-78 % with one sideslip sigma for
+    # legs and rolls: below the band on the legs, above at each roll-in); what is left
+    # below the band is on the legs (12 % of their samples)
+    'c172x-takeoff-pattern': 0.80,
+    'c310-racetrack': 0.80,
+    'c172x-climb-cruise-descent': 0.80,
+    # the f16's 0.9 rad/s rolls: 93 % measured (81 % diagonal; 80 % with its old 5 m/s
+    # sideslip sigma, which the side force now explains to 0.3 m/s)
+    'f16-bank-reversals': 0.88,
 }
 
 
@@ -64,12 +61,13 @@ def test_twenty_seeds_are_consistent(name):
     # on the straight legs, where the tilt error lasts longer, is the pessimistic side
     # (1.16-1.27 without)
     assert 0.8 <= ratio['vd_mps'] <= 1.1, ratio['vd_mps']
-    # the down position: 0.73-0.83 measured, pessimistic: GPS's 30 m height noise averaged
-    # over the vertical velocity's coherence, which the filter takes for shorter than it is
-    assert 0.65 <= ratio['down_m'] <= 1.1, ratio['down_m']
-    # heading and yaw rate: 0.80-1.04 and 0.90-0.95 measured (the f16's 0.80: its 5 m/s
-    # sideslip, the reversals', holds the heading on its legs too)
-    assert 0.75 <= ratio['eps_d_deg'] <= 1.15 and 0.85 <= ratio['omega_z_radps'] <= 1.1, ratio
+    # the down position: 0.73-0.84 measured on seeds 1-20; its error is GPS's 30 m height
+    # noise averaged over minutes, so 20 runs hold few independent samples of it: on the
+    # default profile seeds 21-40 give 1.20 and 41-60 0.98 (main before the side force)
+    assert 0.65 <= ratio['down_m'] <= 1.3, ratio['down_m']
+    # heading and yaw rate: 0.93-1.13 and 0.90-0.91 measured (the climb's 1.13: its
+    # climb's trim sideslip, -0.15 m/s, beyond the trim's 0.06 m/s sigma)
+    assert 0.85 <= ratio['eps_d_deg'] <= 1.2 and 0.85 <= ratio['omega_z_radps'] <= 1.1, ratio
     nis = [s['nis_mean'] for s in doc['seeds']]
     assert 5.5 <= min(nis) and max(nis) <= 6.5, nis
 
@@ -77,7 +75,7 @@ def test_twenty_seeds_are_consistent(name):
 @pytest.mark.slow
 def test_the_default_profile_is_not_less_accurate():
     # the issue's bounds on 20 seeds (main: 2.54 m, tilt 1.76 deg, heading 0.48 deg;
-    # measured now 2.53 m, 1.46 deg, 0.45 deg)
+    # measured now 2.53 m, 1.45 deg, 0.43 deg)
     doc = summary(run_ensemble(load_profile('c172x-takeoff-pattern'), SEEDS))
     ch = doc['channels']
     assert np.median([s['rms_horizontal_m'] for s in doc['seeds']]) <= 2.6

@@ -3,6 +3,8 @@ scale-factor states, the second-order means and variances, the sideslip's correl
 and the checks of a re-aligned or drifting attitude. Each against an independent
 computation: Monte Carlo over seeded Gaussian errors, exact closed forms, constructed
 attitudes."""
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -10,13 +12,13 @@ from bench.sensors import gauss_markov
 from nav import measurements, realign
 from nav.accel_array import cube
 from nav.config import load_config
-from nav.control import AttitudeCheck
+from nav.control import AttitudeCheck, LateralAiding
 from nav.errormodel import second_order_terms
 from nav.filter import GfIns
 from nav.measurements import gm_white_sigma
 from nav.rotation import mat_from_euler, mat_from_quat, quat_from_mat, quat_from_rotvec
 from nav.sensor_spec import bias_walk_psd
-from nav.states import EPS, NavState, initial_covariance
+from nav.states import DW, EPS, NavState, initial_covariance, n_states
 
 
 def random_covariance(rng, n, scales):
@@ -94,6 +96,36 @@ def test_the_sideslip_information_has_its_two_limits():
     T = np.array([0.1, 0.5, 2.0, 10.0, 100.0])
     s = [gm_white_sigma(sigma, tau, dt, x) for x in T]
     assert np.all(np.diff(s) > 0)
+
+
+def side_force_aiding(**fields):
+    cfg = replace(load_config(mode="fixed-wing"), **fields)
+    return LateralAiding(cfg, DW), cfg
+
+
+def test_the_sideslip_sigma_grows_with_the_side_force_about_its_trim():
+    """The manoeuvres' sideslip sigma is hypot(sigma, k df_y), df_y the body-y specific
+    force about its exponential mean over the trim time: at the first epoch df_y = 0; a step
+    D of f_y then leaves D e^(-m dt / tau) after m epochs (the mean's closed form); without a
+    trim time the whole f_y counts. f_y is read in the body frame: a rolled attitude turns
+    the same f_n into another f_y."""
+    aiding, cfg = side_force_aiding(lateral_velocity_side_force_trim_s=20.0)
+    sigma, k, dt = cfg.lateral_velocity_sigma_mps, cfg.lateral_velocity_side_force_s, cfg.epoch_s
+    assert aiding._manoeuvre_sigma(0.3) == pytest.approx(sigma, rel=1e-12)
+    step = 0.5
+    for m in range(1, 31):
+        s = aiding._manoeuvre_sigma(0.3 + step)
+        assert s == pytest.approx(np.hypot(sigma, k * step * np.exp(-m * dt / 20.0)), rel=1e-9)
+    plain, _ = side_force_aiding(lateral_velocity_side_force_trim_s=0.0)
+    for f_y in (0.0, 0.2, -1.5):
+        assert plain._manoeuvre_sigma(f_y) == pytest.approx(np.hypot(sigma, k * f_y), rel=1e-12)
+    # the measurement takes f_y = (C_nb's y column) . f_n: rolled 90 deg right, body y points
+    # down, and gravity's -9.8 m/s^2 down specific force reads as f_y = -9.8
+    n = n_states(6)
+    f_n = np.array([0.0, 0.0, -9.8])
+    plain.measurement(np.array([50.0, 0, 0]), mat_from_euler(np.pi / 2, 0, 0), f_n,
+                      np.eye(n) * 1e-8, n)
+    assert plain._sideslip[0, 0] == pytest.approx(np.hypot(sigma, k * 9.8), rel=1e-9)
 
 
 def test_a_gauss_markov_instability_is_walked_with_its_driving_noise():

@@ -73,7 +73,7 @@ def test_a_replay_with_another_filter_runs_that_filter(bus_run, tmp_path):
 
 def test_a_replay_takes_another_nav_config(bus_run, tmp_path):
     text = DEFAULTS_FILE.read_text()
-    line = 'lateral_velocity_sigma_mps = 0.15'
+    line = 'lateral_velocity_sigma_mps = 0.06'
     assert line in text
     same, slip = tmp_path / 'same.toml', tmp_path / 'slip.toml'
     same.write_text(text)
