@@ -65,8 +65,8 @@ def test_twenty_seeds_are_consistent(name):
     # noise averaged over minutes, so 20 runs hold few independent samples of it: on the
     # default profile seeds 21-40 give 1.20 and 41-60 0.98 (main before the side force)
     assert 0.65 <= ratio['down_m'] <= 1.3, ratio['down_m']
-    # heading and yaw rate: 0.93-1.13 and 0.90-0.91 measured (the climb's 1.13: its
-    # climb's trim sideslip, -0.15 m/s, beyond the trim's 0.06 m/s sigma)
+    # heading and yaw rate: 0.93-1.13 and 0.90-0.91 measured (the climb's 1.13: its turns'
+    # errors dominate the RMS; the mean of (error / sigma)^2 is 0.55-0.91 in each minute)
     assert 0.85 <= ratio['eps_d_deg'] <= 1.2 and 0.85 <= ratio['omega_z_radps'] <= 1.1, ratio
     nis = [s['nis_mean'] for s in doc['seeds']]
     assert 5.5 <= min(nis) and max(nis) <= 6.5, nis
