@@ -125,6 +125,21 @@ def whole_ratio(a, b):
     return n if n >= 1 and abs(r - n) <= 1e-9 * n else None
 
 
+# a file's human units, by the key's suffix: the NavConfig field's suffix and value in SI
+# (every other key is its field's, in SI already)
+_TO_SI = {"_deg": ("_rad", lambda v: v * (math.pi / 180)),
+          "_dps": ("_radps", lambda v: v * (math.pi / 180)),
+          "_mg": ("_mps2", lambda v: v * 1e-3 * G0)}
+
+
+def _si(key, value):
+    """(NavConfig field, value in SI) of a file's key and value."""
+    for suffix, (field_suffix, convert) in _TO_SI.items():
+        if key.endswith(suffix):
+            return key[:-len(suffix)] + field_suffix, convert(value)
+    return key, value
+
+
 def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
     """NavConfig from a TOML file; overrides are NavConfig fields in SI (e.g. mode=...),
     checked where they come from (a profile's [nav])."""
@@ -133,34 +148,7 @@ def load_config(path=DEFAULTS_FILE, grade_name="paper", **overrides):
     if whole_ratio(1 / t["output_rate_hz"], t["epoch_s"]) is None:
         table.bad("output_rate_hz", f"a rate in Hz whose interval is a whole multiple of "
                                     f"epoch_s = {t['epoch_s']:g} s", t["output_rate_hz"])
-    d2r = math.pi / 180
-    cfg = NavConfig(
-        mode=t["mode"], epoch_s=t["epoch_s"], output_rate_hz=t["output_rate_hz"],
-        sensor=grade(grade_name),
-        sigma_velocity_mps=t["sigma_velocity_mps"],
-        sigma_heading_rad=t["sigma_heading_deg"] * d2r, sigma_rate_radps=t["sigma_rate_dps"] * d2r,
-        air_start_sigma_tilt_rad=t["air_start_sigma_tilt_deg"] * d2r,
-        air_start_sigma_heading_rad=t["air_start_sigma_heading_deg"] * d2r,
-        air_start_sigma_rate_radps=t["air_start_sigma_rate_dps"] * d2r,
-        lateral_velocity_sigma_mps=t["lateral_velocity_sigma_mps"],
-        lateral_velocity_correlation_s=t["lateral_velocity_correlation_s"],
-        lateral_velocity_trim_sigma_mps=t["lateral_velocity_trim_sigma_mps"],
-        lateral_velocity_trim_correlation_s=t["lateral_velocity_trim_correlation_s"],
-        lateral_velocity_side_force_s=t["lateral_velocity_side_force_s"],
-        lateral_velocity_side_force_trim_s=t["lateral_velocity_side_force_trim_s"],
-        linear_range_rad=t["linear_range_deg"] * d2r,
-        zupt_sigma_mps=t["zupt_sigma_mps"], zero_rate_sigma_radps=t["zero_rate_sigma_dps"] * d2r,
-        motion_threshold_mps2=t["motion_threshold_mg"] * 1e-3 * G0,
-        realign_after_rejections=t["realign_after_rejections"],
-        realign_min_speed_mps=t["realign_min_speed_mps"],
-        realign_sigma_heading_rad=t["realign_sigma_heading_deg"] * d2r,
-        realign_sigma_rate_radps=t["realign_sigma_rate_dps"] * d2r,
-        max_track_angle_rad=t["max_track_angle_deg"] * d2r,
-        realign_specific_force_tolerance_mps2=t["realign_specific_force_tolerance_mps2"],
-        gps_gate_probability=t["gps_gate_probability"],
-        divergence_window_fixes=t["divergence_window_fixes"],
-        divergence_nis_factor=t["divergence_nis_factor"],
-        divergence_rejections=t["divergence_rejections"])
+    cfg = NavConfig(sensor=grade(grade_name), **dict(_si(key, v) for key, v in t.items()))
     if overrides.get("mode", cfg.mode) not in MODES:
         raise ConfigError(f"filter mode must be one of {MODES}, got {overrides['mode']!r}")
     return replace(cfg, **overrides)
