@@ -153,10 +153,10 @@ class LateralAiding:
         self.used = self.deweighted = self.refused = 0
         self.gated_since_fix = None           # all epochs since the last fix gated out?
 
-    def measurement(self, v_n, C_nb, f_n, P, n):
-        """(z, H, R) of the aiding at the INS's v_n, C_nb and the epoch's mean specific force
-        f_n for the covariance P (n error states), or None when refused."""
-        self._sideslip[0, 0] = self._manoeuvre_sigma(float(C_nb[:, 1] @ f_n))
+    def measurement(self, v_n, C_nb, f_y, P, n):
+        """(z, H, R) of the aiding at the INS's v_n, C_nb and the epoch's mean body-y
+        specific force f_y for the covariance P (n error states), or None when refused."""
+        self._sideslip[0, 0] = self._manoeuvre_sigma(float(f_y))
         e = EPS.start
         if math.sqrt(P[e, e] + P[e + 1, e + 1] + P[e + 2, e + 2]) > self.linear_range:
             self.refused += 1

@@ -197,7 +197,7 @@ class AidedIns:
         ins = self.ins
         A_mean = block.sum(0) / len(block)
         self.alignment.check_parked(A_mean, ins.t)
-        C_nb, f_n = self._propagate(block, A_mean)
+        C_nb, f_b = self._propagate(block, A_mean)
         if self._level_C_nb is not None and not self.aligning:
             self._leave_alignment(C_nb)
         x = np.zeros(self.n)
@@ -207,14 +207,14 @@ class AidedIns:
             for z, H, R in parked_measurements(self.model, self.n, ins, C_nb):
                 x, self.P = kalman.update(x, self.P, z, H, R)
         elif self.lateral is not None:
-            x = self._update_lateral(x, ins, C_nb, f_n)
+            x = self._update_lateral(x, ins, C_nb, f_b[1])
         self._feedback(x)
         self.health.after_epoch(ins.t, self.P, ins.lat)
         self.log.end_epoch(ins, self.P, self.aligning)
 
     def _propagate(self, block, A_mean):
         """The INS over the block and P with its Phi, Qd; returns the INS attitude C_nb and
-        the block's mean specific force f_n."""
+        the block's mean body specific force f_b."""
         cfg, ins, model = self.cfg, self.ins, self.model
         dA = np.zeros_like(A_mean) if self._A_prev is None else A_mean - self._A_prev
         self._A_prev = A_mean
@@ -238,7 +238,7 @@ class AidedIns:
             add_second_order_noise(self.P, spread, model.RATE_ERROR.start, cfg.epoch_s,
                                    self.gps.fix_interval_s)
         self.history.remember(ins, Phi)
-        return C_nb, f_n
+        return C_nb, ins.specific_force_b(A_mean)
 
     def _error_model(self, f_n, C_nb):
         """(F, G) for the block just propagated (its mean f_n, its end attitude C_nb): in
@@ -276,9 +276,9 @@ class AidedIns:
                                          - math.atan2(C0[1, 0], C0[0, 0]), 2 * math.pi))
         self._level_C_nb = None
 
-    def _update_lateral(self, x, ins, C_nb, f_n):
+    def _update_lateral(self, x, ins, C_nb, f_y):
         """The lateral-velocity aiding, if its rule takes it (nav.control.LateralAiding)."""
-        m = self.lateral.measurement(ins.v_n, C_nb, f_n, self.P, self.n)
+        m = self.lateral.measurement(ins.v_n, C_nb, f_y, self.P, self.n)
         if m is not None:
             x, self.P, taken = kalman.gated_update(x, self.P, *m, self.lateral.gate_nis)
             self.lateral.gated(taken)

@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 
 from . import earth, jit
+from .accel_array import monomials
 from .gyro_imu import ACCEL, GYRO
 from .rotation import mat_from_quat
 from .states import DB, DB_ROW, DBG, DR, DV, DW, EPS, NavState
@@ -115,6 +116,14 @@ class Strapdown(_Solution):
         self.t += dt * len(A)
         return f_n
 
+    def specific_force_b(self, A_mean):
+        """A block's mean body specific force, bias-compensated (eq. (2)), from its mean
+        outputs A_mean at the rate the block ends on: the side force the fixed-wing aiding
+        reads (nav.control.LateralAiding). In the body frame from the outputs themselves,
+        not f_n turned back by one attitude (in a roll the block's turn puts p dt/2 |f|
+        into its y axis: 0.05 m/s^2 at 0.1 rad/s)."""
+        return self._P_f @ (A_mean - self.b) + self._K_f @ monomials(self.x[RATE])
+
 
 class GyroStrapdown(_Solution):
     """The gyro INS: integrates blocks of the conventional IMU's sample rows. Its x[RATE]
@@ -140,6 +149,11 @@ class GyroStrapdown(_Solution):
         f_n = _integrate_gyro(self.x, self.b, A, dt)
         self.t += dt * len(A)
         return f_n
+
+    def specific_force_b(self, A_mean):
+        """A block's mean body specific force, bias-compensated, from its mean sample row
+        A_mean (as the GF-INS's)."""
+        return A_mean[ACCEL] - self.b[ACCEL]
 
 
 @njit(cache=True)

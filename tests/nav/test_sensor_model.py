@@ -16,9 +16,10 @@ from nav.control import AttitudeCheck, LateralAiding
 from nav.errormodel import second_order_terms
 from nav.filter import GfIns
 from nav.measurements import gm_white_sigma
+from nav.mechanisation import GyroStrapdown, Strapdown
 from nav.rotation import mat_from_euler, mat_from_quat, quat_from_mat, quat_from_rotvec
 from nav.sensor_spec import bias_walk_psd
-from nav.states import DW, EPS, NavState, initial_covariance, n_states
+from nav.states import DW, EPS, NavState, initial_covariance
 
 
 def random_covariance(rng, n, scales):
@@ -107,8 +108,7 @@ def test_the_sideslip_sigma_grows_with_the_side_force_about_its_trim():
     """The manoeuvres' sideslip sigma is hypot(sigma, k df_y), df_y the body-y specific
     force about its exponential mean over the trim time: at the first epoch df_y = 0; a step
     D of f_y then leaves D e^(-m dt / tau) after m epochs (the mean's closed form); without a
-    trim time the whole f_y counts. f_y is read in the body frame: a rolled attitude turns
-    the same f_n into another f_y."""
+    trim time the whole f_y counts."""
     aiding, cfg = side_force_aiding(lateral_velocity_side_force_trim_s=20.0)
     sigma, k, dt = cfg.lateral_velocity_sigma_mps, cfg.lateral_velocity_side_force_s, cfg.epoch_s
     assert aiding._manoeuvre_sigma(0.3) == pytest.approx(sigma, rel=1e-12)
@@ -119,13 +119,21 @@ def test_the_sideslip_sigma_grows_with_the_side_force_about_its_trim():
     plain, _ = side_force_aiding(lateral_velocity_side_force_trim_s=0.0)
     for f_y in (0.0, 0.2, -1.5):
         assert plain._manoeuvre_sigma(f_y) == pytest.approx(np.hypot(sigma, k * f_y), rel=1e-12)
-    # the measurement takes f_y = (C_nb's y column) . f_n: rolled 90 deg right, body y points
-    # down, and gravity's -9.8 m/s^2 down specific force reads as f_y = -9.8
-    n = n_states(6)
-    f_n = np.array([0.0, 0.0, -9.8])
-    plain.measurement(np.array([50.0, 0, 0]), mat_from_euler(np.pi / 2, 0, 0), f_n,
-                      np.eye(n) * 1e-8, n)
-    assert plain._sideslip[0, 0] == pytest.approx(np.hypot(sigma, k * 9.8), rel=1e-9)
+
+
+def test_the_side_force_is_read_in_the_body_frame_from_the_outputs():
+    """The aiding's f_y: ideal cube outputs of a known body specific force at a constant
+    rate (the lever arms' centripetal part in every output) give that f_b back, to
+    round-off; in a roll the block's mean f_n turned back by its end attitude would not."""
+    array = cube(0.1)
+    f_b, omega = np.array([0.4, -1.3, -9.6]), np.array([0.9, -0.2, 0.3])
+    A = array.measure(f_b, np.zeros(3), omega)
+    state = NavState(0.0, 0.7, 0.1, 1000.0, np.array([50.0, 0, 0]), quat_from_mat(np.eye(3)),
+                     omega, np.zeros(6))
+    assert np.allclose(Strapdown(array, state).specific_force_b(A), f_b, atol=1e-12)
+    gyro = GyroStrapdown(replace(state, b=np.full(6, 0.01)))
+    row = np.r_[omega, f_b] + 0.01
+    assert np.allclose(gyro.specific_force_b(row), f_b, atol=1e-12)
 
 
 def test_a_gauss_markov_instability_is_walked_with_its_driving_noise():
