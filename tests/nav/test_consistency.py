@@ -26,16 +26,16 @@ from helpers import C172X_AIR_START
 SEEDS = range(1, 21)
 
 # (profile, attitude ANEES share in band at least). Measured on 20 seeds, full blocks: in
-# band position 98-100 %, velocity 91-96 %, attitude 84-93 % (diagonal: 81-87 %), omega
-# 93-94 %; NIS per seed 5.80-6.19.
+# band position 98-100 %, velocity 91-96 %, attitude 84-92 % (diagonal: 78-87 %), omega
+# 93-95 %; NIS per seed 5.80-6.20.
 PROFILES = {
-    # the c172x's and the c310's: 84-85 % measured (74-78 % with one sideslip sigma for
+    # the c172x's and the c310's: 84-86 % measured (74-78 % with one sideslip sigma for
     # legs and rolls: below the band on the legs, above at each roll-in); what is left
     # below the band is on the legs (12 % of their samples)
     'c172x-takeoff-pattern': 0.80,
     'c310-racetrack': 0.80,
     'c172x-climb-cruise-descent': 0.80,
-    # the f16's 0.9 rad/s rolls: 93 % measured (81 % diagonal; 80 % with its old 5 m/s
+    # the f16's 0.9 rad/s rolls: 92 % measured (78 % diagonal; 80 % with its old 5 m/s
     # sideslip sigma, which the side force now explains to 0.3 m/s)
     'f16-bank-reversals': 0.88,
 }
@@ -65,8 +65,8 @@ def test_twenty_seeds_are_consistent(name):
     # noise averaged over minutes, so 20 runs hold few independent samples of it: on the
     # default profile seeds 21-40 give 1.20 and 41-60 0.98 (main before the side force)
     assert 0.65 <= ratio['down_m'] <= 1.3, ratio['down_m']
-    # heading and yaw rate: 0.93-1.13 and 0.90-0.91 measured (the climb's 1.13: its turns'
-    # errors dominate the RMS; the mean of (error / sigma)^2 is 0.55-0.91 in each minute)
+    # heading and yaw rate: 0.94-1.18 and 0.91-0.92 measured (the climb's 1.18: its turns'
+    # errors dominate the RMS; the mean of (error / sigma)^2 is 0.57-0.99 in each minute)
     assert 0.85 <= ratio['eps_d_deg'] <= 1.2 and 0.85 <= ratio['omega_z_radps'] <= 1.1, ratio
     nis = [s['nis_mean'] for s in doc['seeds']]
     assert 5.5 <= min(nis) and max(nis) <= 6.5, nis
