@@ -33,10 +33,14 @@ RANK_TOLERANCE = 1e-6
 _MONOMIAL_PAIRS = ((0, 0), (1, 1), (2, 2), (1, 2), (2, 0), (0, 1))
 
 
+_FIRST, _SECOND = (list(k) for k in zip(*_MONOMIAL_PAIRS))
+
+
 def monomials(omega):
     """m(omega) = [wx^2, wy^2, wz^2, wy wz, wz wx, wx wy] (..., 6)."""
     w = np.asarray(omega, dtype=float)
-    return np.stack([w[..., i] * w[..., j] for i, j in _MONOMIAL_PAIRS], -1)
+    # one indexed product, not a stack of six: the filter takes it every epoch
+    return w[..., _FIRST] * w[..., _SECOND]
 
 
 def _times_transpose(X, M):

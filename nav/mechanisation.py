@@ -33,6 +33,7 @@ import numpy as np
 from numba import njit
 
 from . import earth, jit
+from .accel_array import monomials
 from .gyro_imu import ACCEL, GYRO
 from .rotation import mat_from_quat
 from .states import DB, DB_ROW, DBG, DR, DV, DW, EPS, NavState
@@ -121,10 +122,7 @@ class Strapdown(_Solution):
         reads (nav.control.LateralAiding). In the body frame from the outputs themselves,
         not f_n turned back by one attitude (in a roll the block's turn puts p dt/2 |f|
         into its y axis: 0.05 m/s^2 at 0.1 rad/s)."""
-        # m(omega) from floats: accel_array.monomials' stack costs 12 us, every epoch
-        wx, wy, wz = self.x[RATE].tolist()
-        m = np.array([wx * wx, wy * wy, wz * wz, wy * wz, wz * wx, wx * wy])
-        return self._P_f @ (A_mean - self.b) + self._K_f @ m
+        return self._P_f @ (A_mean - self.b) + self._K_f @ monomials(self.x[RATE])
 
 
 class GyroStrapdown(_Solution):
