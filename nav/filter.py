@@ -197,7 +197,7 @@ class AidedIns:
         ins = self.ins
         A_mean = block.sum(0) / len(block)
         self.alignment.check_parked(A_mean, ins.t)
-        C_nb, f_b = self._propagate(block, A_mean)
+        C_nb, f_y = self._propagate(block, A_mean)
         if self._level_C_nb is not None and not self.aligning:
             self._leave_alignment(C_nb)
         x = np.zeros(self.n)
@@ -207,14 +207,14 @@ class AidedIns:
             for z, H, R in parked_measurements(self.model, self.n, ins, C_nb):
                 x, self.P = kalman.update(x, self.P, z, H, R)
         elif self.lateral is not None:
-            x = self._update_lateral(x, ins, C_nb, f_b[1])
+            x = self._update_lateral(x, ins, C_nb, f_y)
         self._feedback(x)
         self.health.after_epoch(ins.t, self.P, ins.lat)
         self.log.end_epoch(ins, self.P, self.aligning)
 
     def _propagate(self, block, A_mean):
-        """The INS over the block and P with its Phi, Qd; returns the INS attitude C_nb and
-        the block's mean body specific force f_b."""
+        """The INS over the block and P with its Phi, Qd; returns the INS attitude C_nb and,
+        for the lateral aiding (None without it), the block's mean body-y specific force."""
         cfg, ins, model = self.cfg, self.ins, self.model
         dA = np.zeros_like(A_mean) if self._A_prev is None else A_mean - self._A_prev
         self._A_prev = A_mean
@@ -238,7 +238,9 @@ class AidedIns:
             add_second_order_noise(self.P, spread, model.RATE_ERROR.start, cfg.epoch_s,
                                    self.gps.fix_interval_s)
         self.history.remember(ins, Phi)
-        return C_nb, ins.specific_force_b(A_mean)
+        # read here, before a fix's re-alignment can rebuild the rate and biases it is from
+        f_y = None if self.lateral is None else ins.specific_force_b(A_mean)[1]
+        return C_nb, f_y
 
     def _error_model(self, f_n, C_nb):
         """(F, G) for the block just propagated (its mean f_n, its end attitude C_nb): in
