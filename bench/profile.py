@@ -145,9 +145,16 @@ class GpsSpec:
     gauss_markov: GaussMarkovSpec | None = None     # the position error's correlated part
 
 
-# a profile's [nav] keys for its airframe's sideslip (NavConfig's fields of the same names)
-AIRFRAME_KEYS = ('lateral_velocity_sigma_mps', 'lateral_velocity_side_force_s',
-                 'lateral_velocity_side_force_trim_s')
+# a profile's [nav] keys for its airframe's sideslip (NavConfig's fields of the same names):
+# what each is expected to be, and its test
+_AIRFRAME = {
+    'lateral_velocity_sigma_mps': ("the fixed-wing sideslip pseudo-measurement's 1 sigma in "
+                                   "m/s, > 0", lambda x: x > 0),
+    'lateral_velocity_side_force_s': ("the sideslip per lateral specific force in s (m/s per "
+                                      "m/s^2), >= 0", lambda x: x >= 0),
+    'lateral_velocity_side_force_trim_s': ("the side force's trim averaging time in s, >= 0 "
+                                           "(0: no trim)", lambda x: x >= 0)}
+AIRFRAME_KEYS = tuple(_AIRFRAME)
 
 
 @dataclass(frozen=True)
@@ -372,16 +379,8 @@ def _gauss_markov(gps):
 
 
 def _nav(t, on_ground, duration):
-    lateral = {
-        'lateral_velocity_sigma_mps': t.get(
-            'lateral_velocity_sigma_mps', float, "the fixed-wing sideslip pseudo-measurement's "
-            "1 sigma in m/s, > 0", lambda x: x > 0, default=None),
-        'lateral_velocity_side_force_s': t.get(
-            'lateral_velocity_side_force_s', float, "the sideslip per lateral specific force "
-            "in s (m/s per m/s^2), >= 0", lambda x: x >= 0, default=None),
-        'lateral_velocity_side_force_trim_s': t.get(
-            'lateral_velocity_side_force_trim_s', float, "the side force's trim averaging "
-            "time in s, >= 0 (0: no trim)", lambda x: x >= 0, default=None)}
+    lateral = {key: t.get(key, float, expected, ok, default=None)
+               for key, (expected, ok) in _AIRFRAME.items()}
     if on_ground:
         t.refuse('initial_bias_sigma_ug', 'a ground start estimates the biases during its '
                                           'alignment; expected alignment_s only')

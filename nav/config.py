@@ -127,8 +127,11 @@ def whole_ratio(a, b):
 
 # a file's human units, by the key's suffix: the NavConfig field's suffix and value in SI
 # (every other key is its field's, in SI already)
-_TO_SI = {"_deg": ("_rad", lambda v: v * (math.pi / 180)),
-          "_dps": ("_radps", lambda v: v * (math.pi / 180)),
+def _radians(v):
+    return v * (math.pi / 180)
+
+
+_TO_SI = {"_deg": ("_rad", _radians), "_dps": ("_radps", _radians),
           "_mg": ("_mps2", lambda v: v * 1e-3 * G0)}
 
 
