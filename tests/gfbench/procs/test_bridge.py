@@ -651,9 +651,19 @@ def test_a_ground_station_sees_each_ins_and_the_truth_as_a_vehicle(short_profile
     truth = run.truth[::10]     # what the bench publishes: every 10th sample, 10 Hz
     sources = {1: res.states, 2: gyro, 10: truth}
     expected = {sysid: int(np.sum(every_second(records))) for sysid, records in sources.items()}
+    d = dialect()
+
+    def arrived():
+        # every position, and each vehicle's last HEARTBEAT (the end documents': sent after
+        # the positions, so on loopback they may still be in flight when those are in)
+        positions = by_system(got, 'GLOBAL_POSITION_INT')
+        beats = by_system(got, 'HEARTBEAT')
+        return (all(len(positions.get(s, ())) >= n for s, n in expected.items())
+                and all(beats.get(s) and beats[s][-1].system_status == d.MAV_STATE_POWEROFF
+                        for s in SYSTEMS.values()))
+
     deadline = time.monotonic() + 30
-    while time.monotonic() < deadline and any(
-            len(by_system(got, 'GLOBAL_POSITION_INT').get(s, ())) < n for s, n in expected.items()):
+    while time.monotonic() < deadline and not arrived():
         drain(gcs, got, timeout=0.5)
     endpoint.close()
     gcs.close()
@@ -661,7 +671,6 @@ def test_a_ground_station_sees_each_ins_and_the_truth_as_a_vehicle(short_profile
     # every INS kind and the truth are vehicles of distinct system ids; the HEARTBEATs say
     # fixed wing, from the autopilot component (what QGroundControl makes vehicles of)
     assert set(SYSTEMS) == {*INS_KINDS, 'truth'} and len(set(SYSTEMS.values())) == len(SYSTEMS)
-    d = dialect()
     assert first.type == d.MAV_TYPE_FIXED_WING and first.get_srcComponent() == 1
     beats = by_system([first] + got, 'HEARTBEAT')
     assert set(beats) == {SYSTEMS['gf'], SYSTEMS['gyro'], SYSTEMS['truth']}
